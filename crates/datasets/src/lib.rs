@@ -1,0 +1,29 @@
+//! # datasets
+//!
+//! The data vocabulary every pbrl crate speaks:
+//!
+//! - [`OfflineDataset`]: columnar `f32` storage of observations, actions, next observations,
+//!   optional rewards, terminals, timeouts and episode boundaries, with [`DatasetMetadata`]
+//!   (source, recipe, content hash) and zero-copy [`SegmentView`]s.
+//! - [`Segment`] and [`WeightedSegment`]: the query items `(w, τ)` of the paper.
+//! - [`PreferencePair`], [`LabelRecord`] and [`PreferenceSet`]: answered queries in a
+//!   versioned JSON format whose reader names the file, entry and problem on bad input.
+//! - [`SegmentBatch`]: padded batches of segments, the input layout of reward models.
+#![warn(missing_docs)]
+
+pub mod batch;
+pub mod dataset;
+pub mod error;
+pub mod preference;
+pub mod segment;
+
+pub use batch::SegmentBatch;
+pub use dataset::{
+    DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView, Transition,
+};
+pub use error::{Error, Result};
+pub use preference::{
+    LabelRecord, PreferenceLabel, PreferencePair, PreferenceSet, PREFERENCE_SET_FORMAT,
+    PREFERENCE_SET_VERSION,
+};
+pub use segment::{Segment, WeightedSegment};

@@ -1,0 +1,4 @@
+//! # offline-rl
+//!
+//! Offline RL for pbrl.
+#![warn(missing_docs)]

@@ -1,0 +1,64 @@
+//! Deterministic seed derivation, so that every sub-run of an experiment has its own stream
+//! and results do not depend on thread scheduling.
+
+/// SplitMix64 finaliser: a well-mixed 64-bit function of its input.
+pub fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The seed of sub-run `index` of a run seeded `seed`.
+pub fn derive(seed: u64, index: u64) -> u64 {
+    mix(mix(seed) ^ index.wrapping_mul(0xd605_bbb5_8c8a_bbd9))
+}
+
+/// Runs `f(i)` for `i in 0..n` on up to `threads` worker threads (0: one per core) and
+/// returns the results in index order.
+pub fn parallel_map<T, F>(n: usize, threads: usize, f: F) -> crate::Result<Vec<T>>
+where
+    T: Send,
+    F: Fn(usize) -> crate::Result<T> + Sync,
+{
+    let threads = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, usize::from)
+    } else {
+        threads
+    }
+    .clamp(1, n.max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<crate::Result<T>>>> =
+        (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= n {
+                        break;
+                    }
+                    let r = f(i);
+                    if let Ok(mut slot) = slots[i].lock() {
+                        *slot = Some(r);
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            h.join()
+                .map_err(|_| crate::Error::Worker("a worker panicked".into()))?;
+        }
+        Ok::<(), crate::Error>(())
+    })?;
+    slots
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| {
+            s.into_inner()
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| Err(crate::Error::Worker(format!("no result for item {i}"))))
+        })
+        .collect()
+}

@@ -1,0 +1,282 @@
+//! Dependency-free SVG line charts with error bands, laid out as a grid of panels.
+//!
+//! Hand-written rather than pulled from a plotting crate: text in SVG needs no font files,
+//! so the charts render the same on every machine (plotting crates need system fonts or a
+//! shipped font to measure text).
+
+use std::fmt::Write;
+
+/// One line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend text.
+    pub label: String,
+    /// Points `(x, y)`.
+    pub points: Vec<(f64, f64)>,
+    /// Half-width of a shaded band around each point (e.g. the standard error).
+    pub band: Option<Vec<f64>>,
+}
+
+/// One panel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chart {
+    /// Panel title.
+    pub title: String,
+    /// X-axis label.
+    pub x_label: String,
+    /// Y-axis label.
+    pub y_label: String,
+    /// The lines.
+    pub series: Vec<Series>,
+}
+
+const PALETTE: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+];
+const W: f64 = 440.0;
+const H: f64 = 320.0;
+const LEFT: f64 = 64.0;
+const RIGHT: f64 = 16.0;
+const TOP: f64 = 36.0;
+const BOTTOM: f64 = 48.0;
+
+/// Round tick positions covering `[lo, hi]`.
+pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
+    if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
+        return vec![lo];
+    }
+    let raw = (hi - lo) / target.max(1) as f64;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let start = (lo / step).ceil() as i64;
+    let end = (hi / step).floor() as i64;
+    (start..=end).map(|k| k as f64 * step).collect()
+}
+
+fn fmt_tick(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if (1e-3..1e5).contains(&a) {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{v:.1e}")
+    }
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+fn bounds(chart: &Chart) -> (f64, f64, f64, f64) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for s in &chart.series {
+        for (i, &(x, y)) in s.points.iter().enumerate() {
+            let b = s
+                .band
+                .as_ref()
+                .and_then(|b| b.get(i))
+                .copied()
+                .unwrap_or(0.0);
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y - b);
+            y1 = y1.max(y + b);
+        }
+    }
+    if x0 > x1 {
+        return (0.0, 1.0, 0.0, 1.0);
+    }
+    if y0 >= 0.0 && y0 < 0.2 * y1 {
+        y0 = 0.0;
+    }
+    if (y1 - y0).abs() < 1e-12 {
+        y1 = y0 + 1.0;
+    }
+    if (x1 - x0).abs() < 1e-12 {
+        x1 = x0 + 1.0;
+    }
+    let pad = 0.04 * (y1 - y0);
+    (x0, x1, if y0 == 0.0 { 0.0 } else { y0 - pad }, y1 + pad)
+}
+
+fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
+    let (x0, x1, y0, y1) = bounds(chart);
+    let (pw, ph) = (W - LEFT - RIGHT, H - TOP - BOTTOM);
+    let px = |x: f64| ox + LEFT + (x - x0) / (x1 - x0) * pw;
+    let py = |y: f64| oy + TOP + (1.0 - (y - y0) / (y1 - y0)) * ph;
+    let _ = writeln!(
+        out,
+        r##"<rect x="{:.1}" y="{:.1}" width="{pw:.1}" height="{ph:.1}" fill="#fff" stroke="#444"/>"##,
+        ox + LEFT,
+        oy + TOP
+    );
+    for t in nice_ticks(x0, x1, 6) {
+        let x = px(t);
+        let _ = writeln!(
+            out,
+            r##"<line x1="{x:.1}" y1="{:.1}" x2="{x:.1}" y2="{:.1}" stroke="#ddd"/><text x="{x:.1}" y="{:.1}" text-anchor="middle" font-size="11">{}</text>"##,
+            oy + TOP,
+            oy + TOP + ph,
+            oy + TOP + ph + 14.0,
+            fmt_tick(t)
+        );
+    }
+    for t in nice_ticks(y0, y1, 6) {
+        let y = py(t);
+        let _ = writeln!(
+            out,
+            r##"<line x1="{:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end" font-size="11">{}</text>"##,
+            ox + LEFT,
+            ox + LEFT + pw,
+            ox + LEFT - 5.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" font-size="13" font-weight="bold">{}</text>"##,
+        ox + W / 2.0,
+        oy + 20.0,
+        escape(&chart.title)
+    );
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" font-size="12">{}</text>"##,
+        ox + LEFT + pw / 2.0,
+        oy + H - 12.0,
+        escape(&chart.x_label)
+    );
+    let _ = writeln!(
+        out,
+        r##"<text transform="translate({:.1},{:.1}) rotate(-90)" text-anchor="middle" font-size="12">{}</text>"##,
+        ox + 16.0,
+        oy + TOP + ph / 2.0,
+        escape(&chart.y_label)
+    );
+    for (k, s) in chart.series.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        if let Some(band) = &s.band {
+            let upper = s
+                .points
+                .iter()
+                .zip(band)
+                .map(|(&(x, y), b)| (px(x), py(y + b)));
+            let lower: Vec<_> = s
+                .points
+                .iter()
+                .zip(band)
+                .map(|(&(x, y), b)| (px(x), py(y - b)))
+                .collect();
+            let pts: Vec<String> = upper
+                .chain(lower.into_iter().rev())
+                .map(|(x, y)| format!("{x:.1},{y:.1}"))
+                .collect();
+            let _ = writeln!(
+                out,
+                r#"<polygon points="{}" fill="{color}" fill-opacity="0.18" stroke="none"/>"#,
+                pts.join(" ")
+            );
+        }
+        let pts: Vec<String> = s
+            .points
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .collect();
+        let _ = writeln!(
+            out,
+            r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,
+            pts.join(" ")
+        );
+        let ly = oy + TOP + 14.0 + 16.0 * k as f64;
+        let lx = ox + LEFT + pw - 170.0;
+        let _ = writeln!(
+            out,
+            r#"<line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="3"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"#,
+            ly - 4.0,
+            lx + 18.0,
+            ly - 4.0,
+            lx + 24.0,
+            ly,
+            escape(&s.label)
+        );
+    }
+}
+
+/// A figure: a title above a grid of panels, at most `columns` per row.
+pub fn render_svg(title: &str, charts: &[Chart], columns: usize) -> String {
+    let cols = columns.clamp(1, charts.len().max(1));
+    let rows = charts.len().div_ceil(cols).max(1);
+    let (width, height) = (W * cols as f64, 30.0 + H * rows as f64);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{width:.0}" height="{height:.0}" viewBox="0 0 {width:.0} {height:.0}" font-family="DejaVu Sans, Helvetica, Arial, sans-serif">"##
+    );
+    let _ = writeln!(out, r##"<rect width="100%" height="100%" fill="#fff"/>"##);
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="20" text-anchor="middle" font-size="15" font-weight="bold">{}</text>"##,
+        width / 2.0,
+        escape(title)
+    );
+    for (i, c) in charts.iter().enumerate() {
+        panel(
+            &mut out,
+            c,
+            W * (i % cols) as f64,
+            30.0 + H * (i / cols) as f64,
+        );
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_round_and_cover_the_range() {
+        assert_eq!(
+            nice_ticks(0.0, 100.0, 5),
+            vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0]
+        );
+        let t = nice_ticks(0.13, 0.87, 4);
+        assert!(t.first().unwrap() >= &0.13 && t.last().unwrap() <= &0.87 && t.len() >= 3);
+    }
+
+    #[test]
+    fn svg_has_one_polyline_per_series_and_escapes_text() {
+        let chart = Chart {
+            title: "a < b".into(),
+            x_label: "queries".into(),
+            y_label: "sub-optimality".into(),
+            series: vec![
+                Series {
+                    label: "one".into(),
+                    points: vec![(0.0, 1.0), (1.0, 0.5)],
+                    band: Some(vec![0.1, 0.1]),
+                },
+                Series {
+                    label: "two".into(),
+                    points: vec![(0.0, 2.0), (1.0, 0.2)],
+                    band: None,
+                },
+            ],
+        };
+        let svg = render_svg("T", &[chart.clone(), chart], 2);
+        assert_eq!(svg.matches("<polyline").count(), 4);
+        assert_eq!(svg.matches("<polygon").count(), 2);
+        assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));
+    }
+}

@@ -1,0 +1,179 @@
+//! Result files of the chain experiment: JSON (with the config), CSV, Markdown and SVG.
+
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use oprl_baselines::FigureResults;
+
+use crate::plot::{render_svg, Chart, Series};
+
+/// Query counts shown as table columns (those within `max_queries`, plus `max_queries`).
+fn columns(max_queries: usize) -> Vec<usize> {
+    let mut c: Vec<usize> = [0, 4, 8, 16, 32, 64, 128]
+        .into_iter()
+        .filter(|&q| q < max_queries)
+        .collect();
+    c.push(max_queries);
+    c
+}
+
+/// The Markdown report: one table of curves, one of weighted-vs-unweighted comparisons.
+pub fn markdown(fig: &FigureResults) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# {}\n", fig.title);
+    if let Some(first) = fig.panels.first() {
+        let c = &first.results.config;
+        let _ = writeln!(
+            s,
+            "Chain MDP (Appendix E), {} instances per panel, master seed {}, up to {} queries, \
+             linear Bradley–Terry reward (L2 λ = {}), scripted teacher. Entries: mean \
+             sub-optimality V*(s₁) − V^π̂(s₁) under the true θ ± standard error.\n",
+            c.instances, c.seed, c.max_queries, c.model.l2
+        );
+    }
+    let max_q = fig
+        .panels
+        .iter()
+        .map(|p| p.results.config.max_queries)
+        .max()
+        .unwrap_or(0);
+    let cols = columns(max_q);
+    let _ = write!(s, "| panel | arm | mean V* | random-policy gap |");
+    for q in &cols {
+        let _ = write!(s, " q = {q} |");
+    }
+    let _ = writeln!(s, " pool ran out |");
+    let _ = writeln!(s, "|{}", "---|".repeat(5 + cols.len()));
+    for p in &fig.panels {
+        let r = &p.results;
+        for a in &r.arms {
+            let _ = write!(
+                s,
+                "| {} | {} | {:.2} | {:.2} |",
+                p.label, a.label, r.mean_optimal_value, r.mean_random_policy_suboptimality
+            );
+            for &q in &cols {
+                match a.mean.get(q) {
+                    Some(m) => {
+                        let _ = write!(s, " {m:.3} ± {:.3} |", a.stderr[q]);
+                    }
+                    None => s.push_str(" – |"),
+                }
+            }
+            let _ = writeln!(s, " {} / {} |", a.exhausted_instances, r.config.instances);
+        }
+    }
+    let comparisons: Vec<_> = fig
+        .panels
+        .iter()
+        .flat_map(|p| p.results.comparisons.iter().map(move |c| (p, c)))
+        .collect();
+    if !comparisons.is_empty() {
+        let _ = writeln!(s, "\n## Weighted against unweighted queries\n");
+        let _ = writeln!(
+            s,
+            "| panel | weights | unweighted at q = ref | weighted at q = ref | queries to match | fewer queries |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|");
+        for (p, c) in comparisons {
+            let reference = p.results.config.reference_queries;
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.3} (ref = {reference}) | {:.3} | {} | {} |",
+                p.label,
+                c.scheme,
+                c.unweighted_at_reference,
+                c.weighted_at_reference,
+                c.queries_to_match
+                    .map_or("not reached".into(), |q| q.to_string()),
+                c.query_savings.map_or("–".into(), |x| format!("{x:.1}×")),
+            );
+        }
+    }
+    s
+}
+
+/// The CSV: one row per (panel, arm, query count).
+pub fn csv(fig: &FigureResults) -> String {
+    let mut s = String::from("figure,panel,arm,scheme,queries,mean_suboptimality,stderr\n");
+    for p in &fig.panels {
+        for a in &p.results.arms {
+            for (q, (m, e)) in a.mean.iter().zip(&a.stderr).enumerate() {
+                let _ = writeln!(
+                    s,
+                    "{},\"{}\",\"{}\",{},{q},{m:.6},{e:.6}",
+                    fig.figure.id(),
+                    p.label,
+                    a.label,
+                    a.scheme
+                );
+            }
+        }
+    }
+    s
+}
+
+/// The SVG plot: one panel per experiment, mean ± standard error per arm.
+pub fn svg(fig: &FigureResults) -> String {
+    let charts: Vec<Chart> = fig
+        .panels
+        .iter()
+        .map(|p| Chart {
+            title: p.label.clone(),
+            x_label: "number of queries".into(),
+            y_label: "sub-optimality".into(),
+            series: p
+                .results
+                .arms
+                .iter()
+                .map(|a| Series {
+                    label: a.label.clone(),
+                    points: a
+                        .mean
+                        .iter()
+                        .enumerate()
+                        .map(|(q, &m)| (q as f64, m))
+                        .collect(),
+                    band: Some(a.stderr.clone()),
+                })
+                .collect(),
+        })
+        .collect();
+    render_svg(&fig.title, &charts, 3)
+}
+
+/// Paths of the files written for one figure.
+#[derive(Debug, Clone)]
+pub struct Written {
+    /// results.json
+    pub json: PathBuf,
+    /// curves.csv
+    pub csv: PathBuf,
+    /// table.md
+    pub markdown: PathBuf,
+    /// plot.svg
+    pub svg: PathBuf,
+}
+
+fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+}
+
+/// Writes results.json, curves.csv, table.md and plot.svg under `dir`.
+pub fn write_figure(fig: &FigureResults, dir: &Path) -> anyhow::Result<Written> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let w = Written {
+        json: dir.join("results.json"),
+        csv: dir.join("curves.csv"),
+        markdown: dir.join("table.md"),
+        svg: dir.join("plot.svg"),
+    };
+    write_atomic(&w.json, &(serde_json::to_string_pretty(fig)? + "\n"))?;
+    write_atomic(&w.csv, &csv(fig))?;
+    write_atomic(&w.markdown, &markdown(fig))?;
+    write_atomic(&w.svg, &svg(fig))?;
+    Ok(w)
+}

@@ -1,0 +1,320 @@
+//! The linear Bradley–Terry reward model `r(s, a) = θᵀx(s, a)`, fitted by L2-regularised
+//! logistic regression on weighted feature differences (Newton's method on nalgebra).
+//!
+//! For a labelled pair the model's margin is `θᵀ(Σ_h w¹_h x¹_h − Σ_h w²_h x²_h)`, so fitting
+//! is logistic regression on those differences, minimising
+//! `Σ_i CE(θᵀz_i, y_i) + (λ/2)‖θ‖²` (ties give `y = ½`).
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use datasets::{OfflineDataset, PreferenceSet, SegmentBatch, WeightedSegment};
+
+use crate::bradley_terry::{cross_entropy, cross_entropy_grad, sigmoid};
+use crate::error::{Error, Result};
+use crate::model::{check_batch, FitReport, PreferenceLearner, RewardModel};
+
+/// Which inputs the linear reward reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LinearInputs {
+    /// `x = s`: rewards on observations (state features), as in the chain MDP.
+    #[default]
+    Observation,
+    /// `x = [s, a]`: rewards on observation–action pairs.
+    ObservationAction,
+}
+
+/// Configuration of the linear model and its fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LinearRewardConfig {
+    /// Which inputs form the features.
+    pub inputs: LinearInputs,
+    /// L2 regularisation λ (1.0, as scikit-learn's `LogisticRegression(C = 1)`).
+    pub l2: f64,
+    /// Newton iterations at most.
+    pub max_iterations: usize,
+    /// Stop when the gradient's max-norm falls below this.
+    pub tolerance: f64,
+}
+
+impl Default for LinearRewardConfig {
+    fn default() -> Self {
+        Self {
+            inputs: LinearInputs::Observation,
+            l2: 1.0,
+            max_iterations: 100,
+            tolerance: 1e-8,
+        }
+    }
+}
+
+impl LinearRewardConfig {
+    /// Checks the ranges (λ > 0 keeps the Newton system positive definite).
+    pub fn validate(&self) -> Result<()> {
+        if !(self.l2 > 0.0 && self.l2.is_finite()) {
+            return Err(Error::Config {
+                config: "linear reward",
+                field: "l2",
+                problem: format!("must be a positive finite number, found {}", self.l2),
+            });
+        }
+        if self.max_iterations == 0 {
+            return Err(Error::Config {
+                config: "linear reward",
+                field: "max_iterations",
+                problem: "must be at least 1, found 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A linear reward model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearRewardModel {
+    config: LinearRewardConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    theta: DVector<f64>,
+}
+
+impl LinearRewardModel {
+    /// A model with θ = 0 for inputs of the given widths.
+    pub fn new(config: LinearRewardConfig, obs_dim: usize, act_dim: usize) -> Result<Self> {
+        config.validate()?;
+        let dim = match config.inputs {
+            LinearInputs::Observation => obs_dim,
+            LinearInputs::ObservationAction => obs_dim + act_dim,
+        };
+        Ok(Self {
+            config,
+            obs_dim,
+            act_dim,
+            theta: DVector::zeros(dim),
+        })
+    }
+
+    /// The feature dimension `d`.
+    pub fn dim(&self) -> usize {
+        self.theta.len()
+    }
+
+    /// The parameter θ.
+    pub fn theta(&self) -> &DVector<f64> {
+        &self.theta
+    }
+
+    /// Replaces θ (length must be `dim()`).
+    pub fn set_theta(&mut self, theta: DVector<f64>) -> Result<()> {
+        if theta.len() != self.dim() {
+            return Err(Error::Shape {
+                what: "linear reward parameter",
+                expected: format!("[{}]", self.dim()),
+                found: format!("[{}]", theta.len()),
+            });
+        }
+        self.theta = theta;
+        Ok(())
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LinearRewardConfig {
+        &self.config
+    }
+
+    fn step_features(&self, batch: &SegmentBatch, b: usize, h: usize) -> DVector<f64> {
+        let obs = batch.observation(b, h).iter();
+        match self.config.inputs {
+            LinearInputs::Observation => {
+                DVector::from_iterator(self.dim(), obs.map(|&v| f64::from(v)))
+            }
+            LinearInputs::ObservationAction => DVector::from_iterator(
+                self.dim(),
+                obs.chain(batch.action(b, h)).map(|&v| f64::from(v)),
+            ),
+        }
+    }
+
+    /// Weighted feature sums `φ(w, τ) = Σ_h w_h x_h`, one column per item.
+    pub fn trajectory_features(&self, batch: &SegmentBatch) -> Result<DMatrix<f64>> {
+        check_batch(self, batch)?;
+        let mut out = DMatrix::zeros(self.dim(), batch.batch);
+        for b in 0..batch.batch {
+            let mut col = DVector::zeros(self.dim());
+            for h in 0..batch.steps {
+                let w = f64::from(batch.weights[b * batch.steps + h]);
+                if w != 0.0 {
+                    col.axpy(w, &self.step_features(batch, b, h), 1.0);
+                }
+            }
+            out.set_column(b, &col);
+        }
+        Ok(out)
+    }
+
+    /// Feature differences `z_i = φ(first_i) − φ(second_i)` (columns) and targets `y_i`.
+    pub fn label_differences(
+        &self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+    ) -> Result<(DMatrix<f64>, Vec<f64>)> {
+        let items: Vec<WeightedSegment> = labels
+            .records()
+            .iter()
+            .flat_map(|r| [r.first.clone(), r.second.clone()])
+            .collect();
+        let batch = SegmentBatch::gather(dataset, &items)?;
+        let feats = self.trajectory_features(&batch)?;
+        let n = labels.len();
+        let mut z = DMatrix::zeros(self.dim(), n);
+        for i in 0..n {
+            z.set_column(i, &(feats.column(2 * i) - feats.column(2 * i + 1)));
+        }
+        Ok((
+            z,
+            labels.records().iter().map(|r| r.label.target()).collect(),
+        ))
+    }
+
+    fn objective(&self, z: &DMatrix<f64>, y: &[f64], theta: &DVector<f64>) -> f64 {
+        let margins = z.tr_mul(theta);
+        let ce: f64 = margins
+            .iter()
+            .zip(y)
+            .map(|(&m, &t)| cross_entropy(m, t))
+            .sum();
+        ce + 0.5 * self.config.l2 * theta.norm_squared()
+    }
+
+    /// Newton's method with backtracking on the regularised logistic loss.
+    fn newton(&mut self, z: &DMatrix<f64>, y: &[f64]) -> Result<(usize, bool)> {
+        let d = self.dim();
+        let lambda = self.config.l2;
+        let mut theta = self.theta.clone();
+        let mut f = self.objective(z, y, &theta);
+        for it in 0..self.config.max_iterations {
+            let margins = z.tr_mul(&theta);
+            let g_resid: DVector<f64> = DVector::from_iterator(
+                y.len(),
+                margins
+                    .iter()
+                    .zip(y)
+                    .map(|(&m, &t)| cross_entropy_grad(m, t)),
+            );
+            let grad = z * &g_resid + lambda * &theta;
+            if grad.amax() < self.config.tolerance {
+                self.theta = theta;
+                return Ok((it, true));
+            }
+            let curv: Vec<f64> = margins
+                .iter()
+                .map(|&m| sigmoid(m) * (1.0 - sigmoid(m)))
+                .collect();
+            let mut zs = z.clone();
+            for (i, mut col) in zs.column_iter_mut().enumerate() {
+                col *= curv[i];
+            }
+            let hess = &zs * z.transpose() + DMatrix::identity(d, d) * lambda;
+            let step = hess
+                .cholesky()
+                .ok_or_else(|| Error::Training {
+                    model: "linear reward",
+                    problem: "Newton system is not positive definite (non-finite features?)".into(),
+                })?
+                .solve(&grad);
+            let mut t = 1.0;
+            loop {
+                let cand = &theta - t * &step;
+                let fc = self.objective(z, y, &cand);
+                if fc <= f - 1e-4 * t * grad.dot(&step) || t < 1e-10 {
+                    theta = cand;
+                    f = fc;
+                    break;
+                }
+                t *= 0.5;
+            }
+        }
+        self.theta = theta;
+        Ok((self.config.max_iterations, false))
+    }
+}
+
+impl RewardModel for LinearRewardModel {
+    fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    fn step_rewards(&self, batch: &SegmentBatch) -> Result<Vec<f32>> {
+        check_batch(self, batch)?;
+        let mut out = vec![0.0; batch.batch * batch.steps];
+        for b in 0..batch.batch {
+            for h in 0..batch.steps {
+                let i = b * batch.steps + h;
+                if batch.mask[i] != 0.0 {
+                    out[i] = self.step_features(batch, b, h).dot(&self.theta) as f32;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    fn segment_scores(&self, batch: &SegmentBatch) -> Result<Vec<f64>> {
+        // Exact in f64: θᵀ(Σ_h w_h x_h).
+        let feats = self.trajectory_features(batch)?;
+        Ok(feats.tr_mul(&self.theta).iter().copied().collect())
+    }
+}
+
+impl PreferenceLearner for LinearRewardModel {
+    fn fit(&mut self, dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<FitReport> {
+        let (z, y) = self.label_differences(dataset, labels)?;
+        let (iterations, converged) = if labels.is_empty() {
+            self.theta.fill(0.0);
+            (0, true)
+        } else {
+            self.newton(&z, &y)?
+        };
+        let margins = z.tr_mul(&self.theta);
+        let n = y.len().max(1) as f64;
+        let loss = margins
+            .iter()
+            .zip(&y)
+            .map(|(&m, &t)| cross_entropy(m, t))
+            .sum::<f64>()
+            / n;
+        let decided: Vec<(f64, f64)> = margins
+            .iter()
+            .zip(&y)
+            .filter(|(_, &t)| t != 0.5)
+            .map(|(&m, &t)| (m, t))
+            .collect();
+        let accuracy = if decided.is_empty() {
+            1.0
+        } else {
+            decided
+                .iter()
+                .filter(|(m, t)| (*m > 0.0) == (*t > 0.5))
+                .count() as f64
+                / decided.len() as f64
+        };
+        tracing::debug!(
+            labels = labels.len(),
+            loss,
+            accuracy,
+            iterations,
+            "linear reward fit"
+        );
+        Ok(FitReport {
+            loss,
+            accuracy,
+            iterations,
+            converged,
+        })
+    }
+}

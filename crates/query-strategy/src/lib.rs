@@ -1,0 +1,22 @@
+//! # query-strategy
+//!
+//! Which pair of segments to ask about, who answers, and the loop that ties them to a
+//! reward model:
+//!
+//! - [`QueryStrategy`] with [`UniformStrategy`] (random unweighted queries, and random
+//!   weighted queries under any [`WeightScheme`]);
+//! - [`Teacher`] with the [`ScriptedTeacher`] that compares weighted true returns;
+//! - [`run_query_loop`]: select → ask → record → retrain, with budget accounting.
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod query_loop;
+pub mod strategy;
+pub mod teacher;
+pub mod weights;
+
+pub use error::{Error, Result};
+pub use query_loop::{run_query_loop, QueryLoopConfig, QueryLoopSummary, QueryRound};
+pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};
+pub use teacher::{Answer, ScriptedTeacher, Teacher};
+pub use weights::WeightScheme;

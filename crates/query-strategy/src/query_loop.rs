@@ -1,0 +1,133 @@
+//! The query loop, once for every strategy: select → ask → record → retrain, with budget
+//! accounting.
+
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use datasets::{LabelRecord, OfflineDataset, PreferencePair, PreferenceSet, Segment};
+use pref_model::{FitReport, PreferenceLearner};
+
+use crate::error::{Error, Result};
+use crate::strategy::{QueryContext, QueryStrategy};
+use crate::teacher::{Answer, Teacher};
+
+/// Budget and seed of one query loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QueryLoopConfig {
+    /// Queries to ask in all (answered or skipped): the paper's K.
+    pub budget: usize,
+    /// Seed of the loop's random stream (strategy and teacher draws).
+    pub seed: u64,
+}
+
+impl Default for QueryLoopConfig {
+    fn default() -> Self {
+        Self {
+            budget: 10,
+            seed: 0,
+        }
+    }
+}
+
+/// What happened in one round; handed to the observer after the model was retrained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueryRound {
+    /// Round index (0-based): the number of queries asked before this one.
+    pub round: usize,
+    /// The pair asked.
+    pub pair: PreferencePair,
+    /// The teacher's answer.
+    pub answer: Answer,
+    /// The fit after this round's label (None when the teacher skipped).
+    pub fit: Option<FitReport>,
+}
+
+/// How a loop ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QueryLoopSummary {
+    /// Queries asked (budget spent).
+    pub asked: usize,
+    /// Labels gained (asked minus skipped).
+    pub labelled: usize,
+    /// True when the strategy ran out of new pairs before the budget was spent.
+    pub exhausted: bool,
+}
+
+/// Runs `config.budget` rounds: the strategy picks a pair from `pool`, the teacher answers,
+/// the label (with its provenance) is appended to `labels`, the model is refitted on all
+/// labels, and `observe` sees the round and the refitted model.
+#[allow(clippy::too_many_arguments)]
+pub fn run_query_loop<M, F>(
+    dataset: &OfflineDataset,
+    pool: &[Segment],
+    strategy: &mut dyn QueryStrategy,
+    teacher: &mut dyn Teacher,
+    model: &mut M,
+    labels: &mut PreferenceSet,
+    config: &QueryLoopConfig,
+    mut observe: F,
+) -> Result<QueryLoopSummary>
+where
+    M: PreferenceLearner,
+    F: FnMut(&QueryRound, &M) -> std::result::Result<(), Box<dyn std::error::Error + Send + Sync>>,
+{
+    let mut rng = StdRng::seed_from_u64(config.seed);
+    let mut asked: Vec<PreferencePair> = labels.records().iter().map(LabelRecord::pair).collect();
+    let (strategy_name, teacher_name) = (strategy.name(), teacher.name());
+    let mut summary = QueryLoopSummary {
+        asked: 0,
+        labelled: 0,
+        exhausted: false,
+    };
+    for round in 0..config.budget {
+        let ctx = QueryContext {
+            dataset,
+            pool,
+            labels,
+            asked: &asked,
+            model: Some(&*model),
+        };
+        let Some(pair) = strategy.select(&ctx, &mut rng)? else {
+            summary.exhausted = true;
+            tracing::info!(round, strategy = %strategy_name, "candidate pairs exhausted");
+            break;
+        };
+        let answer = teacher.answer(dataset, &pair, &mut rng)?;
+        summary.asked += 1;
+        asked.push(pair.clone());
+        let fit = match answer {
+            Answer::Skip => None,
+            Answer::Label(label) => {
+                labels.push(LabelRecord {
+                    segment_length: pair.first.len(),
+                    first: pair.first.clone(),
+                    second: pair.second.clone(),
+                    label,
+                    dataset_hash: dataset.hash().to_string(),
+                    teacher: teacher_name.clone(),
+                    strategy: strategy_name.clone(),
+                    round,
+                    seed: config.seed,
+                })?;
+                summary.labelled += 1;
+                Some(model.fit(dataset, labels)?)
+            }
+        };
+        tracing::debug!(
+            round,
+            ?answer,
+            loss = fit.as_ref().map(|f| f.loss),
+            "query round"
+        );
+        let event = QueryRound {
+            round,
+            pair,
+            answer,
+            fit,
+        };
+        observe(&event, model).map_err(Error::Observer)?;
+    }
+    Ok(summary)
+}

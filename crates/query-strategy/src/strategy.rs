@@ -1,0 +1,155 @@
+//! Query strategies: which pair of items to ask about next.
+
+use rand::rngs::StdRng;
+use rand::Rng;
+
+use datasets::{OfflineDataset, PreferencePair, PreferenceSet, Segment, WeightedSegment};
+use pref_model::RewardModel;
+
+use crate::error::{Error, Result};
+use crate::weights::WeightScheme;
+
+/// What a strategy sees when it chooses.
+pub struct QueryContext<'a> {
+    /// The offline dataset the items index into.
+    pub dataset: &'a OfflineDataset,
+    /// The candidate base segments.
+    pub pool: &'a [Segment],
+    /// Labels gathered so far.
+    pub labels: &'a PreferenceSet,
+    /// Every pair asked so far, answered or skipped: never to be asked again.
+    pub asked: &'a [PreferencePair],
+    /// The current reward model, for strategies that use one.
+    pub model: Option<&'a dyn RewardModel>,
+}
+
+/// Chooses the next query.
+pub trait QueryStrategy {
+    /// Name recorded with every label, e.g. `uniform` or `uniform-weighted:clipped_gaussian`.
+    fn name(&self) -> String;
+
+    /// The next pair to ask, or `None` when every candidate pair has been asked.
+    fn select(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        rng: &mut StdRng,
+    ) -> Result<Option<PreferencePair>>;
+}
+
+/// True when `pair` (in either order) is among `asked`.
+pub fn already_asked(asked: &[PreferencePair], pair: &PreferencePair) -> bool {
+    asked.iter().any(|p| {
+        (p.first == pair.first && p.second == pair.second)
+            || (p.first == pair.second && p.second == pair.first)
+    })
+}
+
+/// Uniformly random pairs of distinct pool segments, unweighted (PT's queries) or with
+/// random weights drawn fresh for every item (the chain MDP's weighted queries).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UniformStrategy {
+    scheme: WeightScheme,
+}
+
+impl UniformStrategy {
+    /// Unweighted uniform queries.
+    pub fn unweighted() -> Self {
+        Self {
+            scheme: WeightScheme::Ones,
+        }
+    }
+
+    /// Uniform pairs with weights drawn from `scheme` (`Ones` is the unweighted strategy).
+    pub fn weighted(scheme: WeightScheme) -> Self {
+        Self { scheme }
+    }
+
+    /// The weight scheme.
+    pub fn scheme(&self) -> WeightScheme {
+        self.scheme
+    }
+
+    fn item(&self, segment: Segment, rng: &mut StdRng) -> Result<WeightedSegment> {
+        if self.scheme.is_unweighted() {
+            Ok(WeightedSegment::unweighted(segment))
+        } else {
+            Ok(WeightedSegment::weighted(
+                segment,
+                self.scheme.sample(segment.length, rng),
+            )?)
+        }
+    }
+
+    fn random_pair(&self, pool: &[Segment], rng: &mut StdRng) -> (Segment, Segment) {
+        let i = rng.random_range(0..pool.len());
+        let mut j = rng.random_range(0..pool.len() - 1);
+        if j >= i {
+            j += 1;
+        }
+        (pool[i], pool[j])
+    }
+}
+
+/// Rejection tries before enumerating the remaining unweighted pairs.
+const REJECTION_TRIES: usize = 64;
+
+impl QueryStrategy for UniformStrategy {
+    fn name(&self) -> String {
+        if self.scheme.is_unweighted() {
+            "uniform".into()
+        } else {
+            format!("uniform-weighted:{}", self.scheme)
+        }
+    }
+
+    fn select(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        rng: &mut StdRng,
+    ) -> Result<Option<PreferencePair>> {
+        let pool = ctx.pool;
+        if pool.len() < 2 {
+            return Err(Error::Pool(format!(
+                "needs at least 2 candidate segments, found {}",
+                pool.len()
+            )));
+        }
+        for _ in 0..REJECTION_TRIES {
+            let (a, b) = self.random_pair(pool, rng);
+            let pair = PreferencePair {
+                first: self.item(a, rng)?,
+                second: self.item(b, rng)?,
+            };
+            if !already_asked(ctx.asked, &pair) {
+                return Ok(Some(pair));
+            }
+        }
+        if !self.scheme.is_unweighted() {
+            // Only discrete weights on very short segments can repeat this often: treat the
+            // pool as exhausted rather than loop.
+            return Ok(None);
+        }
+        // The unweighted pool is running dry: enumerate what is left, draw uniformly.
+        let mut remaining = Vec::new();
+        for i in 0..pool.len() {
+            for j in (i + 1)..pool.len() {
+                let pair = PreferencePair {
+                    first: WeightedSegment::unweighted(pool[i]),
+                    second: WeightedSegment::unweighted(pool[j]),
+                };
+                if !already_asked(ctx.asked, &pair) {
+                    remaining.push(pair);
+                }
+            }
+        }
+        if remaining.is_empty() {
+            return Ok(None);
+        }
+        let k = rng.random_range(0..remaining.len());
+        let mut pair = remaining.swap_remove(k);
+        if rng.random_bool(0.5) {
+            std::mem::swap(&mut pair.first, &mut pair.second);
+        }
+        Ok(Some(pair))
+    }
+}
