@@ -486,26 +486,7 @@ impl DatasetBuilder {
 mod tests {
     use super::*;
 
-    pub(crate) fn tiny() -> OfflineDataset {
-        let mut b = DatasetBuilder::new(2, 1, true);
-        for e in 0..2 {
-            for t in 0..(3 + e) {
-                let x = (10 * e + t) as f32;
-                b.push(Transition {
-                    observation: &[x, -x],
-                    action: &[x / 10.0],
-                    next_observation: &[x + 1.0, -x - 1.0],
-                    reward: Some(x),
-                    terminal: false,
-                    timeout: t == 2 + e,
-                })
-                .unwrap();
-            }
-            b.end_episode();
-        }
-        b.finish("tiny", serde_json::json!({"kind": "test"}))
-            .unwrap()
-    }
+    use crate::testing::tiny;
 
     #[test]
     fn views_slice_the_right_rows_without_copying() {

@@ -16,6 +16,7 @@ pub mod dataset;
 pub mod error;
 pub mod preference;
 pub mod segment;
+pub mod testing;
 
 pub use batch::SegmentBatch;
 pub use dataset::{

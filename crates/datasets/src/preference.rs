@@ -283,3 +283,155 @@ impl<'a> IntoIterator for &'a PreferenceSet {
         self.records.iter()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::segment::Segment;
+    use crate::testing::tiny;
+    use std::path::PathBuf;
+
+    fn record(ds: &OfflineDataset) -> LabelRecord {
+        LabelRecord {
+            first: WeightedSegment::weighted(Segment::new(0, 0, 2), vec![0.5, -1.0]).unwrap(),
+            second: WeightedSegment::unweighted(Segment::new(1, 2, 2)),
+            label: PreferenceLabel::Second,
+            dataset_hash: ds.hash().into(),
+            segment_length: 2,
+            teacher: "scripted".into(),
+            strategy: "uniform".into(),
+            round: 0,
+            seed: 42,
+        }
+    }
+
+    fn write(dir: &tempfile::TempDir, name: &str, text: &str) -> PathBuf {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn round_trips_through_a_file() {
+        let ds = tiny();
+        let mut set = PreferenceSet::new();
+        set.push(record(&ds)).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("labels.json");
+        set.save(&path).unwrap();
+        assert_eq!(PreferenceSet::load_for(&path, &ds).unwrap(), set);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("\"version\": 1") && text.contains("\"weights\""));
+    }
+
+    #[test]
+    fn malformed_files_fail_naming_file_entry_and_problem() {
+        let ds = tiny();
+        let mut set = PreferenceSet::new();
+        set.push(record(&ds)).unwrap();
+        set.push(record(&ds)).unwrap();
+        let good = set.to_json();
+        let dir = tempfile::tempdir().unwrap();
+
+        let p = write(
+            &dir,
+            "v2.json",
+            &good.replace("\"version\": 1", "\"version\": 2"),
+        );
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("v2.json") && e.contains("unsupported preference-set version 2"),
+            "{e}"
+        );
+
+        let p = write(
+            &dir,
+            "unknown.json",
+            &good.replacen("\"round\": 0", "\"round\": 0, \"colour\": 3", 2),
+        );
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("unknown.json")
+                && e.contains("entry 0")
+                && e.contains("unknown field `colour`"),
+            "{e}"
+        );
+
+        // Entry 1's first segment points at episode 7 of a 2-episode dataset.
+        let mut bad = set.clone();
+        bad.records[1].first.segment.episode = 7;
+        let p = write(&dir, "range.json", &bad.to_json());
+        let e = PreferenceSet::load_for(&p, &ds).unwrap_err().to_string();
+        assert!(
+            e.contains("range.json")
+                && e.contains("entry 1")
+                && e.contains("episode index 7 out of range"),
+            "{e}"
+        );
+
+        // Entry 1 starts too late in its episode.
+        let mut bad = set.clone();
+        bad.records[1].second.segment.start = 3;
+        let p = write(&dir, "late.json", &bad.to_json());
+        let e = PreferenceSet::load_for(&p, &ds).unwrap_err().to_string();
+        assert!(
+            e.contains("entry 1") && e.contains("episode length 4"),
+            "{e}"
+        );
+
+        // Weights shorter than the segment.
+        let mut bad = set.clone();
+        bad.records[0].first.weights = Some(vec![1.0]);
+        let p = write(&dir, "weights.json", &bad.to_json());
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("entry 0") && e.contains("expected 2 weights") && e.contains("found 1"),
+            "{e}"
+        );
+
+        // A segment whose length disagrees with segment_length.
+        let mut bad = set.clone();
+        bad.records[1].segment_length = 3;
+        let p = write(&dir, "length.json", &bad.to_json());
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("entry 1") && e.contains("segment_length is 3"),
+            "{e}"
+        );
+
+        // Labels for another dataset.
+        let mut bad = set.clone();
+        bad.records[0].dataset_hash = "fnv1a64:0000000000000000".into();
+        let p = write(&dir, "hash.json", &bad.to_json());
+        let e = PreferenceSet::load_for(&p, &ds).unwrap_err().to_string();
+        assert!(e.contains("entry 0") && e.contains("does not match"), "{e}");
+
+        let p = write(&dir, "broken.json", "{ \"format\": ");
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(e.contains("broken.json") && e.contains("line 1"), "{e}");
+
+        let p = write(
+            &dir,
+            "label.json",
+            &good.replacen("\"label\": \"second\"", "\"label\": \"worse\"", 1),
+        );
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("entry 0") && e.contains("unknown variant `worse`"),
+            "{e}"
+        );
+
+        // An unknown field inside a segment item.
+        let p = write(
+            &dir,
+            "item.json",
+            &good.replacen("\"episode\": 1", "\"episode\": 1, \"epsiode\": 2", 1),
+        );
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(e.contains("entry 0") && e.contains("epsiode"), "{e}");
+
+        let missing = dir.path().join("missing.json");
+        let e = PreferenceSet::load(&missing).unwrap_err().to_string();
+        assert!(e.contains("missing.json"), "{e}");
+    }
+}

@@ -318,3 +318,134 @@ impl PreferenceLearner for LinearRewardModel {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use datasets::{DatasetBuilder, LabelRecord, PreferenceLabel, Segment, Transition};
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+    use rand_distr::StandardNormal;
+
+    /// A dataset with random observations and rewards `θ*ᵀs`.
+    fn planted(theta: &[f64], episodes: usize, len: usize, seed: u64) -> OfflineDataset {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let d = theta.len();
+        let mut b = DatasetBuilder::new(d, 1, true);
+        for _ in 0..episodes {
+            for t in 0..len {
+                let s: Vec<f32> = (0..d).map(|_| rng.sample(StandardNormal)).collect();
+                let r: f64 = s.iter().zip(theta).map(|(&x, &w)| f64::from(x) * w).sum();
+                b.push(Transition {
+                    observation: &s,
+                    action: &[0.0],
+                    next_observation: &s,
+                    reward: Some(r as f32),
+                    terminal: false,
+                    timeout: t + 1 == len,
+                })
+                .unwrap();
+            }
+            b.end_episode();
+        }
+        b.finish("planted", serde_json::Value::Null).unwrap()
+    }
+
+    /// Labels drawn from the Bradley–Terry model of the true returns (a consistent MLE
+    /// setting), on random weighted segment pairs.
+    fn labels(ds: &OfflineDataset, n: usize, len: usize, seed: u64) -> PreferenceSet {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut set = PreferenceSet::new();
+        for round in 0..n {
+            let item = |rng: &mut StdRng| {
+                let e = rng.random_range(0..ds.num_episodes());
+                let w: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0..1.0)).collect();
+                WeightedSegment::weighted(Segment::new(e, 0, len), w).unwrap()
+            };
+            let (first, second) = (item(&mut rng), item(&mut rng));
+            let margin =
+                ds.true_return(&first, "test").unwrap() - ds.true_return(&second, "test").unwrap();
+            let label = if rng.random_bool(crate::bradley_terry::sigmoid(margin)) {
+                PreferenceLabel::First
+            } else {
+                PreferenceLabel::Second
+            };
+            set.push(LabelRecord {
+                first,
+                second,
+                label,
+                dataset_hash: ds.hash().into(),
+                segment_length: len,
+                teacher: "bradley-terry".into(),
+                strategy: "test".into(),
+                round,
+                seed,
+            })
+            .unwrap();
+        }
+        set
+    }
+
+    #[test]
+    fn logistic_regression_recovers_a_planted_theta() {
+        let theta = [0.8, -0.5, 0.3, 0.0, -0.2];
+        let ds = planted(&theta, 30, 8, 1);
+        let set = labels(&ds, 2000, 8, 2);
+        let cfg = LinearRewardConfig {
+            l2: 1e-3,
+            ..LinearRewardConfig::default()
+        };
+        let mut model = LinearRewardModel::new(cfg, 5, 1).unwrap();
+        let report = model.fit(&ds, &set).unwrap();
+        assert!(report.converged, "{report:?}");
+        let truth = DVector::from_column_slice(&theta);
+        let err = (model.theta() - &truth).norm() / truth.norm();
+        assert!(err < 0.15, "relative error {err}, θ̂ = {}", model.theta());
+        // The per-step rewards are θ̂ᵀs.
+        let batch =
+            SegmentBatch::gather(&ds, &[WeightedSegment::from(Segment::new(0, 0, 2))]).unwrap();
+        let r = model.step_rewards(&batch).unwrap();
+        let s0: f64 = batch
+            .observation(0, 0)
+            .iter()
+            .zip(model.theta().iter())
+            .map(|(&x, w)| f64::from(x) * w)
+            .sum();
+        assert!((f64::from(r[0]) - s0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn fit_scores_and_probabilities_agree_with_labels() {
+        let theta = [1.0, 2.0, -1.0];
+        let ds = planted(&theta, 20, 6, 3);
+        let set = labels(&ds, 300, 6, 4);
+        let mut model = LinearRewardModel::new(LinearRewardConfig::default(), 3, 1).unwrap();
+        let report = model.fit(&ds, &set).unwrap();
+        assert!(report.accuracy > 0.8 && report.loss < 0.5, "{report:?}");
+        let pairs: Vec<_> = set.records().iter().map(LabelRecord::pair).collect();
+        let p = crate::preference_probabilities(&model, &ds, &pairs).unwrap();
+        let agree = p
+            .iter()
+            .zip(set.records())
+            .filter(|(p, r)| (**p > 0.5) == (r.label == PreferenceLabel::First))
+            .count() as f64
+            / p.len() as f64;
+        assert!((agree - report.accuracy).abs() < 1e-9);
+    }
+
+    #[test]
+    fn wrong_widths_and_bad_configs_are_reported() {
+        let model = LinearRewardModel::new(LinearRewardConfig::default(), 3, 1).unwrap();
+        let ds = planted(&[1.0, 1.0], 2, 3, 0);
+        let batch =
+            SegmentBatch::gather(&ds, &[WeightedSegment::from(Segment::new(0, 0, 3))]).unwrap();
+        let e = model.step_rewards(&batch).unwrap_err().to_string();
+        assert!(e.contains("obs_dim 3") && e.contains("obs_dim 2"), "{e}");
+        let cfg = LinearRewardConfig {
+            l2: 0.0,
+            ..LinearRewardConfig::default()
+        };
+        let e = LinearRewardModel::new(cfg, 3, 1).unwrap_err().to_string();
+        assert!(e.contains("`l2`"), "{e}");
+    }
+}

@@ -20,3 +20,6 @@ pub use query_loop::{run_query_loop, QueryLoopConfig, QueryLoopSummary, QueryRou
 pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};
 pub use teacher::{Answer, ScriptedTeacher, Teacher};
 pub use weights::WeightScheme;
+
+#[cfg(test)]
+mod tests;
