@@ -72,7 +72,7 @@ impl RewardNormalization {
                 let lo = rewards.iter().copied().fold(f32::INFINITY, f32::min);
                 let hi = rewards.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let range = hi - lo;
-                if !(range > 0.0) {
+                if range <= 0.0 {
                     return Ok(vec![0.0; rewards.len()]);
                 }
                 Ok(rewards.iter().map(|r| (r - lo) / range).collect())
@@ -86,7 +86,7 @@ impl RewardNormalization {
                 let lo = returns.iter().copied().fold(f64::INFINITY, f64::min);
                 let hi = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let range = hi - lo;
-                if !(range > 0.0) {
+                if range <= 0.0 {
                     return Err(fail(format!(
                         "all {} episode returns are equal ({lo}); the return range is zero",
                         returns.len()

@@ -39,6 +39,7 @@ const LEFT: f64 = 64.0;
 const RIGHT: f64 = 16.0;
 const TOP: f64 = 36.0;
 const BOTTOM: f64 = 48.0;
+const LEGEND_W: f64 = 196.0;
 
 /// Round tick positions covering `[lo, hi]`.
 pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
@@ -163,6 +164,16 @@ fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
         oy + TOP + ph / 2.0,
         escape(&chart.y_label)
     );
+    if !chart.series.is_empty() {
+        let _ = writeln!(
+            out,
+            r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#fff" fill-opacity="0.85" stroke="#bbb"/>"##,
+            ox + LEFT + pw - LEGEND_W - 6.0,
+            oy + TOP + 4.0,
+            LEGEND_W,
+            16.0 * chart.series.len() as f64 + 4.0
+        );
+    }
     for (k, s) in chart.series.iter().enumerate() {
         let color = PALETTE[k % PALETTE.len()];
         if let Some(band) = &s.band {
@@ -197,8 +208,8 @@ fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
             r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,
             pts.join(" ")
         );
-        let ly = oy + TOP + 14.0 + 16.0 * k as f64;
-        let lx = ox + LEFT + pw - 170.0;
+        let ly = oy + TOP + 16.0 + 16.0 * k as f64;
+        let lx = ox + LEFT + pw - LEGEND_W;
         let _ = writeln!(
             out,
             r#"<line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="3"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"#,

@@ -1,0 +1,125 @@
+//! The `pbrl` binary as a user runs it.
+
+use std::path::Path;
+use std::process::Command;
+
+fn pbrl(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn chain_writes_the_same_four_files_for_the_same_seed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let small = [
+        "--instances",
+        "3",
+        "--max-queries",
+        "8",
+        "--rows",
+        "4",
+        "--horizon",
+        "6",
+        "--feature-dim",
+        "4",
+    ];
+    let run = |out: &Path, threads: &str| {
+        let mut args = vec![
+            "chain",
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            threads,
+        ];
+        args.extend_from_slice(&small);
+        let o = pbrl(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let stdout = run(&a, "1");
+    run(&b, "2");
+    let (fa, fb) = (files(&a.join("fig-2d")), files(&b.join("fig-2d")));
+    let names: Vec<&str> = fa.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        ["curves.csv", "plot.svg", "results.json", "table.md"]
+    );
+    assert_eq!(fa, fb, "same seed, same bytes, whatever the thread count");
+    assert!(
+        stdout.contains("| weighted (clipped_gaussian) |"),
+        "{stdout}"
+    );
+    let json: serde_json::Value = serde_json::from_slice(&fa[2].1).unwrap();
+    assert_eq!(json["panels"][0]["results"]["config"]["instances"], 3);
+    let csv = String::from_utf8(fa[0].1.clone()).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + 2 * 9,
+        "header + 2 arms × (0..=8 queries)"
+    );
+    let svg = String::from_utf8(fa[1].1.clone()).unwrap();
+    assert_eq!(svg.matches("<polyline").count(), 2);
+}
+
+#[test]
+fn bad_flags_and_config_files_fail_with_a_clear_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("chain.json");
+    std::fs::write(&cfg, r#"{ "instances": 2, "max_querys": 5 }"#).unwrap();
+    let o = pbrl(&[
+        "chain",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        tmp.path().to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("chain.json") && err.contains("unknown field `max_querys`"),
+        "{err}"
+    );
+
+    let o = pbrl(&[
+        "chain",
+        "--rows",
+        "1",
+        "--out",
+        tmp.path().to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("`rows`") && err.contains("found 1"),
+        "{err}"
+    );
+
+    let o = pbrl(&["chain", "--figure", "3"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("possible values"));
+}
+
+#[test]
+fn help_texts_match_their_snapshots() {
+    let o = pbrl(&["chain", "--help"]);
+    insta::assert_snapshot!("chain_help", String::from_utf8(o.stdout).unwrap());
+    let o = pbrl(&["--help"]);
+    insta::assert_snapshot!("top_help", String::from_utf8(o.stdout).unwrap());
+}
