@@ -1,4 +1,5 @@
 //! The chain experiment end to end, through the public APIs of every crate.
+#![allow(clippy::unwrap_used)] // test helpers may panic: a panic is a test failure
 
 use envs::{ChainConfig, ChainMdp};
 use oprl_baselines::{run_chain_experiment, run_chain_figure, ChainExperimentConfig, ChainFigure};

@@ -1,4 +1,5 @@
 //! The `pbrl` binary as a user runs it.
+#![allow(clippy::unwrap_used)] // test helpers may panic: a panic is a test failure
 
 use std::path::Path;
 use std::process::Command;
