@@ -1,6 +1,7 @@
 //! Criterion benchmarks: `cargo bench -p pbrl-benches`.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main};
 
 mod chain;
 

@@ -9,6 +9,7 @@ use query_strategy::{
     run_query_loop, QueryLoopConfig, ScriptedTeacher, UniformStrategy, WeightScheme,
 };
 
+/// Registers the chain benchmarks.
 pub fn bench(c: &mut Criterion) {
     let mdp = ChainMdp::generate(ChainConfig::default(), 0).expect("valid config");
     let ds = mdp.dataset().expect("valid dataset");
