@@ -135,3 +135,9 @@ fn invalid_configs_are_rejected_with_the_field_named() {
         .to_string();
     assert!(e.contains("unknown field `instance`"), "{e}");
 }
+
+#[test]
+fn the_default_config_is_the_papers() {
+    // d = 16, N = 16, H = 32, 100 instances, clipped-Gaussian weights against unweighted.
+    insta::assert_json_snapshot!("chain_default_config", ChainExperimentConfig::default());
+}
