@@ -37,6 +37,27 @@ pub fn cross_entropy_grad(margin: f64, target: f64) -> f64 {
     sigmoid(margin) - target
 }
 
+/// Mean cross-entropy and accuracy (over non-tie labels) of margins against targets.
+pub fn loss_and_accuracy(margins: impl Iterator<Item = f64>, targets: &[f64]) -> (f64, f64) {
+    let (mut loss, mut right, mut decided, mut n) = (0.0, 0usize, 0usize, 0usize);
+    for (m, &y) in margins.zip(targets) {
+        loss += cross_entropy(m, y);
+        n += 1;
+        if y != 0.5 {
+            decided += 1;
+            if (m > 0.0) == (y > 0.5) {
+                right += 1;
+            }
+        }
+    }
+    let acc = if decided == 0 {
+        1.0
+    } else {
+        right as f64 / decided as f64
+    };
+    (loss / n.max(1) as f64, acc)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -31,6 +31,25 @@ pub enum Error {
         /// What went wrong.
         problem: String,
     },
+    /// An error from candle (tensor shapes, devices, safetensors).
+    #[error("tensor error: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// A saved model that does not match what is being loaded.
+    #[error("{}: {problem}", path.display())]
+    Checkpoint {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What does not match.
+        problem: String,
+    },
+    /// An I/O error with the path involved.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Underlying error.
+        source: std::io::Error,
+    },
     /// An error from the data layer.
     #[error(transparent)]
     Data(#[from] datasets::Error),

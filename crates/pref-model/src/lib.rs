@@ -9,8 +9,21 @@
 pub mod bradley_terry;
 pub mod error;
 pub mod linear;
+pub mod mlp;
 pub mod model;
+pub mod neural;
+pub mod nn;
 
 pub use error::{Error, Result};
 pub use linear::{LinearInputs, LinearRewardConfig, LinearRewardModel};
-pub use model::{preference_probabilities, score_items, FitReport, PreferenceLearner, RewardModel};
+pub use mlp::{Activation, MlpConfig, MlpNet, MlpRewardModel};
+pub use model::{
+    member_preference_probabilities, preference_probabilities, score_items, EnsembleRewardModel,
+    FitReport, PreferenceLearner, RewardAggregate, RewardModel, RewardStats,
+};
+pub use neural::{LrSchedule, MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
+
+#[cfg(test)]
+mod test_support;
+#[cfg(test)]
+mod tests_neural;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use datasets::{OfflineDataset, PreferenceSet, SegmentBatch, WeightedSegment};
 
-use crate::bradley_terry::{cross_entropy, cross_entropy_grad, sigmoid};
+use crate::bradley_terry::{cross_entropy, cross_entropy_grad, loss_and_accuracy, sigmoid};
 use crate::error::{Error, Result};
 use crate::model::{check_batch, FitReport, PreferenceLearner, RewardModel};
 
@@ -281,28 +281,7 @@ impl PreferenceLearner for LinearRewardModel {
             self.newton(&z, &y)?
         };
         let margins = z.tr_mul(&self.theta);
-        let n = y.len().max(1) as f64;
-        let loss = margins
-            .iter()
-            .zip(&y)
-            .map(|(&m, &t)| cross_entropy(m, t))
-            .sum::<f64>()
-            / n;
-        let decided: Vec<(f64, f64)> = margins
-            .iter()
-            .zip(&y)
-            .filter(|(_, &t)| t != 0.5)
-            .map(|(&m, &t)| (m, t))
-            .collect();
-        let accuracy = if decided.is_empty() {
-            1.0
-        } else {
-            decided
-                .iter()
-                .filter(|(m, t)| (*m > 0.0) == (*t > 0.5))
-                .count() as f64
-                / decided.len() as f64
-        };
+        let (loss, accuracy) = loss_and_accuracy(margins.iter().copied(), &y);
         tracing::debug!(
             labels = labels.len(),
             loss,
@@ -322,69 +301,9 @@ impl PreferenceLearner for LinearRewardModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use datasets::{DatasetBuilder, LabelRecord, PreferenceLabel, Segment, Transition};
-    use rand::rngs::StdRng;
-    use rand::{Rng, SeedableRng};
-    use rand_distr::StandardNormal;
+    use datasets::{LabelRecord, PreferenceLabel, Segment};
 
-    /// A dataset with random observations and rewards `θ*ᵀs`.
-    fn planted(theta: &[f64], episodes: usize, len: usize, seed: u64) -> OfflineDataset {
-        let mut rng = StdRng::seed_from_u64(seed);
-        let d = theta.len();
-        let mut b = DatasetBuilder::new(d, 1, true);
-        for _ in 0..episodes {
-            for t in 0..len {
-                let s: Vec<f32> = (0..d).map(|_| rng.sample(StandardNormal)).collect();
-                let r: f64 = s.iter().zip(theta).map(|(&x, &w)| f64::from(x) * w).sum();
-                b.push(Transition {
-                    observation: &s,
-                    action: &[0.0],
-                    next_observation: &s,
-                    reward: Some(r as f32),
-                    terminal: false,
-                    timeout: t + 1 == len,
-                })
-                .unwrap();
-            }
-            b.end_episode();
-        }
-        b.finish("planted", serde_json::Value::Null).unwrap()
-    }
-
-    /// Labels drawn from the Bradley–Terry model of the true returns (a consistent MLE
-    /// setting), on random weighted segment pairs.
-    fn labels(ds: &OfflineDataset, n: usize, len: usize, seed: u64) -> PreferenceSet {
-        let mut rng = StdRng::seed_from_u64(seed);
-        let mut set = PreferenceSet::new();
-        for round in 0..n {
-            let item = |rng: &mut StdRng| {
-                let e = rng.random_range(0..ds.num_episodes());
-                let w: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0..1.0)).collect();
-                WeightedSegment::weighted(Segment::new(e, 0, len), w).unwrap()
-            };
-            let (first, second) = (item(&mut rng), item(&mut rng));
-            let margin =
-                ds.true_return(&first, "test").unwrap() - ds.true_return(&second, "test").unwrap();
-            let label = if rng.random_bool(crate::bradley_terry::sigmoid(margin)) {
-                PreferenceLabel::First
-            } else {
-                PreferenceLabel::Second
-            };
-            set.push(LabelRecord {
-                first,
-                second,
-                label,
-                dataset_hash: ds.hash().into(),
-                segment_length: len,
-                teacher: "bradley-terry".into(),
-                strategy: "test".into(),
-                round,
-                seed,
-            })
-            .unwrap();
-        }
-        set
-    }
+    use crate::test_support::{labels, planted};
 
     #[test]
     fn logistic_regression_recovers_a_planted_theta() {

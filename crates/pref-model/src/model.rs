@@ -93,3 +93,108 @@ pub trait PreferenceLearner: RewardModel {
     /// starting from the current parameters.
     fn fit(&mut self, dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<FitReport>;
 }
+
+/// A reward model made of `M` members (an ensemble; a single model is `M = 1`).
+pub trait EnsembleRewardModel: RewardModel {
+    /// Number of members `M`.
+    fn members(&self) -> usize;
+
+    /// Per-step rewards of every member: `M` vectors laid out `[B, T]` like `batch.mask`.
+    fn member_step_rewards(&self, batch: &SegmentBatch) -> Result<Vec<Vec<f32>>>;
+
+    /// Segment scores of every member: `M` vectors of `B` scores.
+    fn member_segment_scores(&self, batch: &SegmentBatch) -> Result<Vec<Vec<f64>>>;
+}
+
+/// How an ensemble's members are combined into one per-step reward.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum RewardAggregate {
+    /// The mean μ(s, a).
+    #[default]
+    Mean,
+    /// The optimistic μ + kσ of Eq. 12 (OPRIDE's bonus; k = 0.1 in the paper).
+    Optimistic {
+        /// Bonus coefficient k.
+        k: f32,
+    },
+    /// The pessimistic μ − kσ (PT+PDS).
+    Pessimistic {
+        /// Penalty coefficient k.
+        k: f32,
+    },
+}
+
+impl RewardAggregate {
+    /// Combines a mean and a standard deviation.
+    pub fn combine(self, mean: f32, std: f32) -> f32 {
+        match self {
+            RewardAggregate::Mean => mean,
+            RewardAggregate::Optimistic { k } => mean + k * std,
+            RewardAggregate::Pessimistic { k } => mean - k * std,
+        }
+    }
+}
+
+/// Mean and (population) standard deviation over members of per-step rewards.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RewardStats {
+    /// μ per step, `[B, T]`.
+    pub mean: Vec<f32>,
+    /// σ per step, `[B, T]`.
+    pub std: Vec<f32>,
+}
+
+impl RewardStats {
+    /// Statistics of `M` member vectors of equal length.
+    pub fn from_members(members: &[Vec<f32>]) -> Self {
+        let m = members.len().max(1) as f32;
+        let n = members.first().map_or(0, Vec::len);
+        let mut mean = vec![0.0f32; n];
+        for r in members {
+            for (a, &b) in mean.iter_mut().zip(r) {
+                *a += b / m;
+            }
+        }
+        let mut std = vec![0.0f32; n];
+        for r in members {
+            for ((s, &b), &mu) in std.iter_mut().zip(r).zip(&mean) {
+                *s += (b - mu) * (b - mu) / m;
+            }
+        }
+        std.iter_mut().for_each(|s| *s = s.sqrt());
+        Self { mean, std }
+    }
+
+    /// The aggregated reward per step.
+    pub fn aggregate(&self, how: RewardAggregate) -> Vec<f32> {
+        self.mean
+            .iter()
+            .zip(&self.std)
+            .map(|(&m, &s)| how.combine(m, s))
+            .collect()
+    }
+}
+
+/// Every member's `P(first ≻ second)` for each pair: `M` vectors of `P` probabilities (the
+/// input of OPRL's disagreement).
+pub fn member_preference_probabilities(
+    model: &(impl EnsembleRewardModel + ?Sized),
+    dataset: &OfflineDataset,
+    pairs: &[PreferencePair],
+) -> Result<Vec<Vec<f64>>> {
+    let items: Vec<WeightedSegment> = pairs
+        .iter()
+        .flat_map(|p| [p.first.clone(), p.second.clone()])
+        .collect();
+    let batch = SegmentBatch::gather(dataset, &items)?;
+    Ok(model
+        .member_segment_scores(&batch)?
+        .into_iter()
+        .map(|s| {
+            s.chunks_exact(2)
+                .map(|c| bradley_terry::preference_probability(c[0] - c[1]))
+                .collect()
+        })
+        .collect())
+}

@@ -1,0 +1,134 @@
+//! The MLP reward `r(s, a) = MLP([s, a])` (default 3×256 ReLU, as PT's MR and Uni-RLHF), for
+//! `M` batched members. A segment's score is its weighted return `Σ_h w_h r_h`.
+
+use candle_core::{Device, Tensor};
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::neural::{weighted_sum, BatchTensors, MemberNet, NetOutput, NeuralRewardModel};
+use crate::nn::{dropout, BatchedLinear, Params};
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// max(0, x).
+    #[default]
+    Relu,
+    /// GELU (tanh approximation).
+    Gelu,
+    /// tanh.
+    Tanh,
+}
+
+impl Activation {
+    /// Applies the activation.
+    pub fn apply(self, x: &Tensor) -> Result<Tensor> {
+        Ok(match self {
+            Activation::Relu => x.relu()?,
+            Activation::Gelu => x.gelu()?,
+            Activation::Tanh => x.tanh()?,
+        })
+    }
+}
+
+/// The MLP's shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MlpConfig {
+    /// Hidden widths.
+    pub hidden: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Dropout after each hidden layer (0: none).
+    pub dropout: f32,
+}
+
+impl Default for MlpConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256, 256],
+            activation: Activation::Relu,
+            dropout: 0.0,
+        }
+    }
+}
+
+/// `M` stacked MLPs.
+#[derive(Debug, Clone)]
+pub struct MlpNet {
+    layers: Vec<BatchedLinear>,
+    config: MlpConfig,
+    members: usize,
+}
+
+/// The MLP reward model (an ensemble when `members > 1`).
+pub type MlpRewardModel = NeuralRewardModel<MlpNet>;
+
+impl MemberNet for MlpNet {
+    type Config = MlpConfig;
+    const KIND: &'static str = "mlp";
+
+    fn build(
+        config: &MlpConfig,
+        members: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        params: &mut Params,
+        rng: &mut StdRng,
+        device: &Device,
+    ) -> Result<Self> {
+        if config.hidden.contains(&0) || !(0.0..1.0).contains(&config.dropout) {
+            return Err(Error::Config {
+                config: "mlp",
+                field: "hidden / dropout",
+                problem: format!(
+                    "widths must be ≥ 1 and dropout in [0, 1), found {:?} / {}",
+                    config.hidden, config.dropout
+                ),
+            });
+        }
+        let mut widths = vec![obs_dim + act_dim];
+        widths.extend(&config.hidden);
+        widths.push(1);
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                BatchedLinear::new(
+                    params,
+                    &format!("mlp.{i}"),
+                    members,
+                    w[0],
+                    w[1],
+                    rng,
+                    device,
+                )
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            layers,
+            config: config.clone(),
+            members,
+        })
+    }
+
+    fn forward(&self, batch: &BatchTensors, mut rng: Option<&mut StdRng>) -> Result<NetOutput> {
+        let (b, t, m) = (batch.batch, batch.steps, self.members);
+        let x = Tensor::cat(&[&batch.obs, &batch.act], 2)?;
+        let width = x.dim(2)?;
+        let mut h = x.broadcast_as((m, b * t, width))?.contiguous()?;
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h)?;
+            if i < last {
+                h = self.config.activation.apply(&h)?;
+                h = dropout(&h, self.config.dropout, rng.as_deref_mut())?;
+            }
+        }
+        let rewards = h.reshape((m, b, t))?.broadcast_mul(&batch.mask)?;
+        let scores = weighted_sum(&rewards, batch)?;
+        Ok(NetOutput { rewards, scores })
+    }
+}

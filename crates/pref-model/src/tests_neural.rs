@@ -1,0 +1,300 @@
+//! Tests of the neural reward models: learning, ensembles, gradients, save/load, errors.
+
+use datasets::{OfflineDataset, PreferenceSet, Segment, SegmentBatch, WeightedSegment};
+
+use crate::mlp::{MlpConfig, MlpRewardModel};
+use crate::model::{EnsembleRewardModel, PreferenceLearner, RewardModel};
+use crate::neural::{NeuralConfig, TrainConfig};
+use crate::test_support::{correlation, labels_with, planted_with};
+
+fn nonlinear(s: &[f32]) -> f64 {
+    f64::from(s[0].sin() + 0.5 * s[1] * s[1] - s[2])
+}
+
+fn all_steps(ds: &OfflineDataset) -> SegmentBatch {
+    let items: Vec<WeightedSegment> = (0..ds.num_episodes())
+        .map(|e| Segment::new(e, 0, ds.episode_len(e)).into())
+        .collect();
+    SegmentBatch::gather(ds, &items).unwrap()
+}
+
+pub(crate) fn split(set: &PreferenceSet, n_train: usize) -> (PreferenceSet, PreferenceSet) {
+    let (mut a, mut b) = (PreferenceSet::new(), PreferenceSet::new());
+    for (i, r) in set.records().iter().enumerate() {
+        if i < n_train {
+            a.push(r.clone()).unwrap()
+        } else {
+            b.push(r.clone()).unwrap()
+        }
+    }
+    (a, b)
+}
+
+fn mlp(members: usize, steps: usize, seed: u64) -> NeuralConfig<MlpConfig> {
+    NeuralConfig {
+        net: MlpConfig {
+            hidden: vec![64, 64],
+            ..MlpConfig::default()
+        },
+        members,
+        seed,
+        aggregate: Default::default(),
+        train: TrainConfig {
+            steps,
+            lr: 3e-3,
+            batch_pairs: 64,
+            ..TrainConfig::default()
+        },
+    }
+}
+
+#[test]
+fn mlp_recovers_a_planted_nonlinear_reward() {
+    let ds = planted_with(4, 60, 10, 1, nonlinear);
+    let all = labels_with(&ds, 500, 10, 2, false, false);
+    let (train, test) = split(&all, 400);
+    let mut model = MlpRewardModel::new(mlp(1, 400, 3), 4, 1).unwrap();
+    let report = model.fit(&ds, &train).unwrap();
+    let (_, test_acc) = model.evaluate(&ds, &test).unwrap();
+    let batch = all_steps(&ds);
+    let r = model.step_rewards(&batch).unwrap();
+    let corr = correlation(&r, ds.columns().rewards.as_ref().unwrap());
+    eprintln!(
+        "mlp: train acc {:.3}, held-out acc {test_acc:.3}, reward correlation {corr:.3}",
+        report.accuracy
+    );
+    assert!(test_acc >= 0.9, "held-out accuracy {test_acc}");
+    assert!(corr > 0.8, "correlation {corr}");
+}
+
+#[test]
+fn only_weighted_labels_identify_a_reward_that_sums_to_zero() {
+    // r(s) = s₀ − mean over the episode is invisible to whole-episode comparisons, but
+    // weighted comparisons reveal it. Build it as r = s₀ on episodes whose s₀ sums to ~0 by
+    // construction (mirror every step).
+    let base = planted_with(3, 40, 6, 4, |s| f64::from(s[0]));
+    let mut cols = base.columns().clone();
+    // Make each episode's second half the negation of its first half: unweighted returns are 0.
+    for e in 0..base.num_episodes() {
+        for t in 3..6 {
+            let (dst, src) = (e * 6 + t, e * 6 + t - 3);
+            for k in 0..3 {
+                cols.observations[dst * 3 + k] = -cols.observations[src * 3 + k];
+            }
+            cols.rewards.as_mut().unwrap()[dst] = -cols.rewards.as_ref().unwrap()[src];
+        }
+    }
+    let ds = OfflineDataset::from_columns(cols, "mirrored", serde_json::Value::Null).unwrap();
+    let truth = ds.columns().rewards.clone().unwrap();
+    let fit = |weighted: bool| {
+        let set = labels_with(&ds, 300, 6, 5, weighted, false);
+        let mut model = MlpRewardModel::new(mlp(1, 300, 6), 3, 1).unwrap();
+        model.fit(&ds, &set).unwrap();
+        correlation(&model.step_rewards(&all_steps(&ds)).unwrap(), &truth)
+    };
+    let (weighted, unweighted) = (fit(true), fit(false));
+    eprintln!(
+        "correlation with the planted reward: weighted {weighted:.3}, unweighted {unweighted:.3}"
+    );
+    assert!(
+        weighted > 0.9,
+        "weighted labels should identify the reward: {weighted}"
+    );
+    assert!(
+        unweighted.abs() < 0.5,
+        "unweighted labels carry no signal here: {unweighted}"
+    );
+}
+
+#[test]
+fn batched_ensemble_equals_separate_members_with_the_same_weights() {
+    let ds = planted_with(3, 4, 5, 7, nonlinear);
+    let ensemble = MlpRewardModel::new(mlp(3, 10, 8), 3, 1).unwrap();
+    let batch = all_steps(&ds);
+    let together = ensemble.member_step_rewards(&batch).unwrap();
+    for k in 0..3 {
+        let single = MlpRewardModel::new(mlp(1, 10, 99), 3, 1).unwrap();
+        for ((_, v1), (_, vm)) in single
+            .params()
+            .named()
+            .iter()
+            .zip(ensemble.params().named())
+        {
+            v1.set(&vm.as_tensor().narrow(0, k, 1).unwrap()).unwrap();
+        }
+        let alone = single.member_step_rewards(&batch).unwrap();
+        let diff = alone[0]
+            .iter()
+            .zip(&together[k])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "member {k} differs by {diff}");
+    }
+}
+
+#[test]
+fn ensemble_std_is_larger_away_from_the_labelled_data() {
+    // Label only states near the origin; query states far away.
+    let ds = planted_with(2, 30, 8, 9, |s| f64::from(s[0]));
+    let set = labels_with(&ds, 200, 8, 10, true, false);
+    let mut cfg = mlp(5, 200, 11);
+    cfg.train.bootstrap = true;
+    let mut model = MlpRewardModel::new(cfg, 2, 1).unwrap();
+    model.fit(&ds, &set).unwrap();
+    let near =
+        crate::RewardStats::from_members(&model.member_step_rewards(&all_steps(&ds)).unwrap());
+    let mut far_cols = ds.columns().clone();
+    far_cols
+        .observations
+        .iter_mut()
+        .for_each(|x| *x = *x * 6.0 + 12.0);
+    far_cols.next_observations = far_cols.observations.clone();
+    let far_ds = OfflineDataset::from_columns(far_cols, "far", serde_json::Value::Null).unwrap();
+    let far =
+        crate::RewardStats::from_members(&model.member_step_rewards(&all_steps(&far_ds)).unwrap());
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    let (sn, sf) = (mean(&near.std), mean(&far.std));
+    eprintln!("ensemble σ: on data {sn:.3}, away from data {sf:.3}");
+    assert!(sf > 2.0 * sn, "σ near {sn}, far {sf}");
+    // Optimistic and pessimistic rewards bracket the mean by kσ.
+    let opt = near.aggregate(crate::RewardAggregate::Optimistic { k: 0.1 });
+    let pes = near.aggregate(crate::RewardAggregate::Pessimistic { k: 0.1 });
+    for i in 0..opt.len() {
+        assert!((opt[i] - near.mean[i] - 0.1 * near.std[i]).abs() < 1e-5);
+        assert!(pes[i] <= near.mean[i] && near.mean[i] <= opt[i]);
+    }
+}
+
+#[test]
+fn every_parameter_gets_a_gradient() {
+    let ds = planted_with(3, 6, 5, 12, nonlinear);
+    let set = labels_with(&ds, 8, 5, 13, true, false);
+    let mut model = MlpRewardModel::new(mlp(2, 1, 14), 3, 1).unwrap();
+    let items: Vec<WeightedSegment> = set
+        .records()
+        .iter()
+        .flat_map(|r| [r.first.clone(), r.second.clone()])
+        .collect();
+    let out = model
+        .forward_train(&SegmentBatch::gather(&ds, &items).unwrap())
+        .unwrap();
+    let loss = out.scores.sqr().unwrap().sum_all().unwrap();
+    let grads = loss.backward().unwrap();
+    for (name, v) in model.params().named() {
+        let g = grads
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("{name} has no gradient"));
+        let norm = g
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(norm > 0.0, "{name} has a zero gradient");
+    }
+}
+
+#[test]
+fn save_load_round_trips_exactly_and_rejects_other_architectures() {
+    let ds = planted_with(3, 5, 4, 15, nonlinear);
+    let model = MlpRewardModel::new(mlp(2, 1, 16), 3, 1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    let loaded = MlpRewardModel::load(dir.path()).unwrap();
+    let batch = all_steps(&ds);
+    assert_eq!(
+        model.member_step_rewards(&batch).unwrap(),
+        loaded.member_step_rewards(&batch).unwrap()
+    );
+    assert_eq!(loaded.config(), model.config());
+    // A model with other widths saved in the same place: shapes differ.
+    let other = MlpRewardModel::new(
+        NeuralConfig {
+            net: MlpConfig {
+                hidden: vec![8, 8],
+                ..MlpConfig::default()
+            },
+            ..mlp(2, 1, 16)
+        },
+        3,
+        1,
+    )
+    .unwrap();
+    let odir = tempfile::tempdir().unwrap();
+    other.save(odir.path()).unwrap();
+    std::fs::copy(
+        odir.path().join("model.safetensors"),
+        dir.path().join("model.safetensors"),
+    )
+    .unwrap();
+    let e = MlpRewardModel::load(dir.path()).unwrap_err().to_string();
+    assert!(
+        e.contains("model.safetensors") && e.contains("shape"),
+        "{e}"
+    );
+    // Another kind in the header.
+    let header = std::fs::read_to_string(odir.path().join("model.json"))
+        .unwrap()
+        .replace("\"mlp\"", "\"transformer\"");
+    std::fs::write(odir.path().join("model.json"), header).unwrap();
+    let e = MlpRewardModel::load(odir.path()).unwrap_err().to_string();
+    assert!(
+        e.contains("model.json") && e.contains("`transformer`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn malformed_inputs_give_clear_errors() {
+    let ds = planted_with(3, 3, 4, 17, nonlinear);
+    let model = MlpRewardModel::new(mlp(1, 1, 18), 5, 1).unwrap();
+    let e = model.step_rewards(&all_steps(&ds)).unwrap_err().to_string();
+    assert!(e.contains("obs_dim 5") && e.contains("obs_dim 3"), "{e}");
+    let e = MlpRewardModel::new(
+        NeuralConfig {
+            members: 0,
+            ..mlp(1, 1, 0)
+        },
+        3,
+        1,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`members`"), "{e}");
+    let bad = NeuralConfig {
+        train: TrainConfig {
+            lr: -1.0,
+            ..TrainConfig::default()
+        },
+        ..mlp(1, 1, 0)
+    };
+    assert!(MlpRewardModel::new(bad, 3, 1)
+        .unwrap_err()
+        .to_string()
+        .contains("`lr`"));
+    // Labels for another dataset.
+    let other = planted_with(3, 3, 4, 19, nonlinear);
+    let set = labels_with(&other, 3, 4, 20, false, false);
+    let mut m = MlpRewardModel::new(mlp(1, 1, 21), 3, 1).unwrap();
+    assert!(m
+        .fit(&ds, &set)
+        .unwrap_err()
+        .to_string()
+        .contains("does not match"));
+}
+
+#[test]
+fn training_is_reproducible_for_a_seed() {
+    let ds = planted_with(3, 10, 5, 22, nonlinear);
+    let set = labels_with(&ds, 30, 5, 23, true, false);
+    let run = || {
+        let mut cfg = mlp(2, 20, 24);
+        cfg.net.dropout = 0.1;
+        cfg.train.bootstrap = true;
+        let mut m = MlpRewardModel::new(cfg, 3, 1).unwrap();
+        m.fit(&ds, &set).unwrap();
+        m.member_step_rewards(&all_steps(&ds)).unwrap()
+    };
+    assert_eq!(run(), run());
+}
