@@ -13,6 +13,7 @@ pub mod mlp;
 pub mod model;
 pub mod neural;
 pub mod nn;
+pub mod transformer;
 
 pub use error::{Error, Result};
 pub use linear::{LinearInputs, LinearRewardConfig, LinearRewardModel};
@@ -22,6 +23,7 @@ pub use model::{
     FitReport, PreferenceLearner, RewardAggregate, RewardModel, RewardStats,
 };
 pub use neural::{LrSchedule, MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
+pub use transformer::{TokenOrder, TransformerConfig, TransformerNet, TransformerRewardModel};
 
 #[cfg(test)]
 mod test_support;

@@ -35,7 +35,8 @@ pub struct LinearRewardConfig {
     pub l2: f64,
     /// Newton iterations at most.
     pub max_iterations: usize,
-    /// Stop when the gradient's max-norm falls below this.
+    /// Stop when half the squared Newton decrement, `gᵀH⁻¹g / 2` (a bound on the remaining
+    /// gap to the optimum of the objective), falls below this.
     pub tolerance: f64,
 }
 
@@ -204,10 +205,6 @@ impl LinearRewardModel {
                     .map(|(&m, &t)| cross_entropy_grad(m, t)),
             );
             let grad = z * &g_resid + lambda * &theta;
-            if grad.amax() < self.config.tolerance {
-                self.theta = theta;
-                return Ok((it, true));
-            }
             let curv: Vec<f64> = margins
                 .iter()
                 .map(|&m| sigmoid(m) * (1.0 - sigmoid(m)))
@@ -224,6 +221,11 @@ impl LinearRewardModel {
                     problem: "Newton system is not positive definite (non-finite features?)".into(),
                 })?
                 .solve(&grad);
+            // Newton decrement λ²/2 = gᵀH⁻¹g/2 bounds the remaining suboptimality.
+            if 0.5 * grad.dot(&step) < self.config.tolerance {
+                self.theta = theta;
+                return Ok((it, true));
+            }
             let mut t = 1.0;
             loop {
                 let cand = &theta - t * &step;

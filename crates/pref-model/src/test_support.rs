@@ -15,7 +15,8 @@ pub fn planted(theta: &[f64], episodes: usize, len: usize, seed: u64) -> Offline
     })
 }
 
-/// A dataset with `d`-dimensional N(0, I) observations, one zero action and rewards `f(s)`.
+/// A dataset with `d`-dimensional N(0, I) observations, one N(0, 1) action (which the
+/// reward ignores) and rewards `f(s)`.
 pub fn planted_with(
     d: usize,
     episodes: usize,
@@ -28,9 +29,10 @@ pub fn planted_with(
     for _ in 0..episodes {
         for t in 0..len {
             let s: Vec<f32> = (0..d).map(|_| rng.sample(StandardNormal)).collect();
+            let a: f32 = rng.sample(StandardNormal);
             b.push(Transition {
                 observation: &s,
-                action: &[0.0],
+                action: &[a],
                 next_observation: &s,
                 reward: Some(f(&s) as f32),
                 terminal: false,
@@ -76,7 +78,9 @@ pub fn labels_with(
         } else {
             0.0
         };
-        let label = if rng.random_bool(p_first) {
+        let label = if !noisy && margin == 0.0 {
+            PreferenceLabel::Tie
+        } else if rng.random_bool(p_first) {
             PreferenceLabel::First
         } else {
             PreferenceLabel::Second

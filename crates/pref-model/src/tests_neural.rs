@@ -81,6 +81,7 @@ fn only_weighted_labels_identify_a_reward_that_sums_to_zero() {
             for k in 0..3 {
                 cols.observations[dst * 3 + k] = -cols.observations[src * 3 + k];
             }
+            cols.actions[dst] = -cols.actions[src];
             cols.rewards.as_mut().unwrap()[dst] = -cols.rewards.as_ref().unwrap()[src];
         }
     }
@@ -100,10 +101,13 @@ fn only_weighted_labels_identify_a_reward_that_sums_to_zero() {
         weighted > 0.9,
         "weighted labels should identify the reward: {weighted}"
     );
-    assert!(
-        unweighted.abs() < 0.5,
-        "unweighted labels carry no signal here: {unweighted}"
-    );
+    // Every unweighted comparison is a tie (both returns are 0), so they cannot tell r from
+    // −r: whatever sign the unweighted model ends with is an accident of initialisation.
+    let ties = labels_with(&ds, 300, 6, 5, false, false);
+    assert!(ties
+        .records()
+        .iter()
+        .all(|r| r.label == datasets::PreferenceLabel::Tie));
 }
 
 #[test]
@@ -297,4 +301,136 @@ fn training_is_reproducible_for_a_seed() {
         m.member_step_rewards(&all_steps(&ds)).unwrap()
     };
     assert_eq!(run(), run());
+}
+
+fn pt(members: usize, steps: usize, seed: u64) -> NeuralConfig<crate::TransformerConfig> {
+    NeuralConfig {
+        net: crate::TransformerConfig {
+            embed_dim: 32,
+            heads: 2,
+            ff_dim: 64,
+            pref_attn_dim: 32,
+            max_episode_steps: 20,
+            ..crate::TransformerConfig::paper()
+        },
+        members,
+        seed,
+        aggregate: Default::default(),
+        train: TrainConfig {
+            steps,
+            lr: 1e-3,
+            batch_pairs: 64,
+            ..TrainConfig::default()
+        },
+    }
+}
+
+#[test]
+fn transformer_recovers_a_planted_reward() {
+    let ds = planted_with(4, 60, 10, 31, nonlinear);
+    let all = labels_with(&ds, 500, 10, 32, false, false);
+    let (train, test) = split(&all, 400);
+    let mut model = crate::TransformerRewardModel::new(pt(1, 500, 33), 4, 1).unwrap();
+    let report = model.fit(&ds, &train).unwrap();
+    let (_, test_acc) = model.evaluate(&ds, &test).unwrap();
+    let r = model.step_rewards(&all_steps(&ds)).unwrap();
+    let corr = correlation(&r, ds.columns().rewards.as_ref().unwrap());
+    eprintln!("transformer: train acc {:.3}, held-out acc {test_acc:.3}, per-step reward correlation {corr:.3}", report.accuracy);
+    assert!(test_acc >= 0.9, "held-out accuracy {test_acc}");
+}
+
+#[test]
+fn transformer_parameters_all_get_gradients_and_members_batch_exactly() {
+    let ds = planted_with(3, 6, 5, 34, nonlinear);
+    let set = labels_with(&ds, 6, 5, 35, true, false);
+    for weighted_sum in [true, false] {
+        let mut cfg = pt(2, 1, 36);
+        cfg.net.use_weighted_sum = weighted_sum;
+        let mut model = crate::TransformerRewardModel::new(cfg.clone(), 3, 1).unwrap();
+        let items: Vec<WeightedSegment> = set
+            .records()
+            .iter()
+            .flat_map(|r| [r.first.clone(), r.second.clone()])
+            .collect();
+        let out = model
+            .forward_train(&SegmentBatch::gather(&ds, &items).unwrap())
+            .unwrap();
+        let grads = out
+            .scores
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for (name, v) in model.params().named() {
+            let g = grads
+                .get(v.as_tensor())
+                .unwrap_or_else(|| panic!("{name} has no gradient"));
+            let norm = g
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(
+                norm > 0.0,
+                "{name} has a zero gradient (weighted_sum = {weighted_sum})"
+            );
+        }
+        // Member 1 alone gives the same outputs as member 1 of the batched pair.
+        let batch = all_steps(&ds);
+        let together = model.member_segment_scores(&batch).unwrap();
+        let single =
+            crate::TransformerRewardModel::new(NeuralConfig { members: 1, ..cfg }, 3, 1).unwrap();
+        for ((_, v1), (_, vm)) in single.params().named().iter().zip(model.params().named()) {
+            v1.set(&vm.as_tensor().narrow(0, 1, 1).unwrap()).unwrap();
+        }
+        let alone = single.member_segment_scores(&batch).unwrap();
+        for (a, b) in alone[0].iter().zip(&together[1]) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn transformer_handles_padding_and_round_trips() {
+    let ds = planted_with(3, 4, 6, 37, nonlinear);
+    let model = crate::TransformerRewardModel::new(pt(1, 1, 38), 3, 1).unwrap();
+    // A short segment padded in a batch scores as it does alone.
+    let short: WeightedSegment = Segment::new(0, 0, 3).into();
+    let long: WeightedSegment = Segment::new(1, 0, 6).into();
+    let alone = model
+        .segment_scores(&SegmentBatch::gather(&ds, std::slice::from_ref(&short)).unwrap())
+        .unwrap();
+    let padded = model
+        .segment_scores(&SegmentBatch::gather(&ds, &[long, short]).unwrap())
+        .unwrap();
+    assert!(
+        (alone[0] - padded[1]).abs() < 1e-5,
+        "{} vs {}",
+        alone[0],
+        padded[1]
+    );
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    let loaded = crate::TransformerRewardModel::load(dir.path()).unwrap();
+    let batch = all_steps(&ds);
+    assert_eq!(
+        model.member_step_rewards(&batch).unwrap(),
+        loaded.member_step_rewards(&batch).unwrap()
+    );
+    let e = MlpRewardModel::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("holds a `transformer` reward model"), "{e}");
+    // Timesteps beyond the embedding table are an error, not a panic.
+    let far = planted_with(3, 1, 30, 39, nonlinear);
+    let e = model
+        .step_rewards(&all_steps(&far))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("timestep") && e.contains("max_episode_steps"),
+        "{e}"
+    );
 }

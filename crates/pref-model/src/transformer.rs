@@ -1,0 +1,347 @@
+//! The Preference Transformer (Kim et al. 2023), for `M` batched members, as its official
+//! code builds it: state and action embeddings plus a learned timestep embedding, interleaved
+//! as `2T` tokens, an input layer norm, GPT-2 pre-LN blocks with a causal mask, a final layer
+//! norm; the hidden state at the second token of each step feeds the preference-attention
+//! layer (one non-causal head, query/key width `pref_attn_dim`, value width 1) whose value is
+//! the per-step reward `r_h` and whose attention output `z_h` is averaged into the segment
+//! score (with weights: the mean of `w_h z_h`). With `use_weighted_sum = false` a 2-layer head
+//! maps the hidden state to `r_h` and the score is the mean of `w_h r_h`.
+//!
+//! Two details follow the official code rather than textbook attention: the preference
+//! attention's logits are divided by √(value width) = 1 (not √(key width)), and padded keys
+//! are masked out properly (the official code's mask constant −1e-4 barely masks them).
+
+use candle_core::{Device, Tensor};
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::neural::{masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel};
+use crate::nn::{dropout, softmax_last, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params};
+
+/// Order of the two tokens of each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TokenOrder {
+    /// `(a_h, s_h)`: the official default; the read-out token is the state token.
+    #[default]
+    ActionState,
+    /// `(s_h, a_h)`: the read-out token is the action token.
+    StateAction,
+}
+
+/// The transformer's shape. `Default` is the paper's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TransformerConfig {
+    /// Embedding width (256).
+    pub embed_dim: usize,
+    /// Transformer blocks (1).
+    pub layers: usize,
+    /// Attention heads (4).
+    pub heads: usize,
+    /// Feed-forward width of each block (GPT-2's 4 × embed_dim).
+    pub ff_dim: usize,
+    /// Dropout on embeddings, attention weights and residual branches (0.1).
+    pub dropout: f32,
+    /// Size of the timestep table minus one (episode length; 500 for Meta-World).
+    pub max_episode_steps: usize,
+    /// Query/key width of the preference attention (256).
+    pub pref_attn_dim: usize,
+    /// Use the preference-attention read-out (the paper's PT); off: a plain reward head.
+    pub use_weighted_sum: bool,
+    /// Token order.
+    pub token_order: TokenOrder,
+}
+
+impl Default for TransformerConfig {
+    fn default() -> Self {
+        Self {
+            embed_dim: 256,
+            layers: 1,
+            heads: 4,
+            ff_dim: 1024,
+            dropout: 0.1,
+            max_episode_steps: 1000,
+            pref_attn_dim: 256,
+            use_weighted_sum: true,
+            token_order: TokenOrder::ActionState,
+        }
+    }
+}
+
+impl TransformerConfig {
+    /// The paper's configuration (embedding 256, 1 layer, 4 heads, dropout 0.1).
+    pub fn paper() -> Self {
+        Self::default()
+    }
+
+    /// A smaller preset for CPU runs: embedding 64, 1 layer, 2 heads, feed-forward 128,
+    /// preference attention 64 (about 16× fewer multiply-adds than the paper's).
+    pub fn cpu() -> Self {
+        Self {
+            embed_dim: 64,
+            heads: 2,
+            ff_dim: 128,
+            pref_attn_dim: 64,
+            ..Self::default()
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let fail = |field: &'static str, problem: String| Error::Config {
+            config: "transformer",
+            field,
+            problem,
+        };
+        if self.embed_dim == 0 || self.heads == 0 || self.embed_dim % self.heads != 0 {
+            return Err(fail(
+                "embed_dim / heads",
+                format!(
+                    "embed_dim must be a positive multiple of heads, found {} / {}",
+                    self.embed_dim, self.heads
+                ),
+            ));
+        }
+        if self.ff_dim == 0 || self.pref_attn_dim == 0 || self.max_episode_steps == 0 {
+            return Err(fail(
+                "ff_dim / pref_attn_dim / max_episode_steps",
+                "must be at least 1".into(),
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(fail(
+                "dropout",
+                format!("must be in [0, 1), found {}", self.dropout),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Block {
+    ln1: BatchedLayerNorm,
+    qkv: BatchedLinear,
+    proj: BatchedLinear,
+    ln2: BatchedLayerNorm,
+    ff_in: BatchedLinear,
+    ff_out: BatchedLinear,
+}
+
+#[derive(Debug, Clone)]
+enum Head {
+    /// Preference attention: one projection to query, key and value.
+    Attention(BatchedLinear),
+    /// Plain reward head.
+    Mlp(BatchedLinear, BatchedLinear),
+}
+
+/// `M` stacked Preference Transformers.
+#[derive(Debug, Clone)]
+pub struct TransformerNet {
+    config: TransformerConfig,
+    members: usize,
+    embed_state: BatchedLinear,
+    embed_action: BatchedLinear,
+    embed_time: BatchedEmbedding,
+    ln_in: BatchedLayerNorm,
+    blocks: Vec<Block>,
+    ln_out: BatchedLayerNorm,
+    head: Head,
+}
+
+/// The Preference Transformer reward model (an ensemble when `members > 1`).
+pub type TransformerRewardModel = NeuralRewardModel<TransformerNet>;
+
+const NEG: f32 = -1e9;
+
+impl MemberNet for TransformerNet {
+    type Config = TransformerConfig;
+    const KIND: &'static str = "transformer";
+
+    fn build(
+        c: &TransformerConfig,
+        members: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        params: &mut Params,
+        rng: &mut StdRng,
+        device: &Device,
+    ) -> Result<Self> {
+        c.validate()?;
+        let (m, e) = (members, c.embed_dim);
+        let lin = |p: &mut Params, rng: &mut StdRng, name: &str, i: usize, o: usize| {
+            BatchedLinear::new(p, name, m, i, o, rng, device)
+        };
+        let embed_state = lin(params, rng, "pt.embed_state", obs_dim, e)?;
+        let embed_action = lin(params, rng, "pt.embed_action", act_dim, e)?;
+        let embed_time = BatchedEmbedding::new(
+            params,
+            "pt.embed_timestep",
+            m,
+            c.max_episode_steps + 1,
+            e,
+            rng,
+            device,
+        )?;
+        let ln_in = BatchedLayerNorm::new(params, "pt.ln_in", m, e, device)?;
+        let mut blocks = Vec::with_capacity(c.layers);
+        for l in 0..c.layers {
+            let p = format!("pt.block{l}");
+            blocks.push(Block {
+                ln1: BatchedLayerNorm::new(params, &format!("{p}.ln1"), m, e, device)?,
+                qkv: lin(params, rng, &format!("{p}.attn_qkv"), e, 3 * e)?,
+                proj: lin(params, rng, &format!("{p}.attn_out"), e, e)?,
+                ln2: BatchedLayerNorm::new(params, &format!("{p}.ln2"), m, e, device)?,
+                ff_in: lin(params, rng, &format!("{p}.ff_in"), e, c.ff_dim)?,
+                ff_out: lin(params, rng, &format!("{p}.ff_out"), c.ff_dim, e)?,
+            });
+        }
+        let ln_out = BatchedLayerNorm::new(params, "pt.ln_out", m, e, device)?;
+        let head = if c.use_weighted_sum {
+            Head::Attention(lin(params, rng, "pt.pref_qkv", e, 2 * c.pref_attn_dim + 1)?)
+        } else {
+            let h = (e / 2).max(1);
+            Head::Mlp(
+                lin(params, rng, "pt.head_hidden", e, h)?,
+                lin(params, rng, "pt.head_out", h, 1)?,
+            )
+        };
+        Ok(Self {
+            config: c.clone(),
+            members,
+            embed_state,
+            embed_action,
+            embed_time,
+            ln_in,
+            blocks,
+            ln_out,
+            head,
+        })
+    }
+
+    fn forward(&self, batch: &BatchTensors, mut rng: Option<&mut StdRng>) -> Result<NetOutput> {
+        let c = &self.config;
+        let (m, b, t, e) = (self.members, batch.batch, batch.steps, c.embed_dim);
+        let n = b * t;
+        let dev = batch.obs.device();
+        let p = c.dropout;
+        let obs = batch
+            .obs
+            .broadcast_as((m, n, batch.obs.dim(2)?))?
+            .contiguous()?;
+        let act = batch
+            .act
+            .broadcast_as((m, n, batch.act.dim(2)?))?
+            .contiguous()?;
+        let time = self.embed_time.forward(&batch.timesteps, dev)?;
+        let s = self
+            .embed_state
+            .forward(&obs)?
+            .add(&time)?
+            .reshape((m, b, t, 1, e))?;
+        let a = self
+            .embed_action
+            .forward(&act)?
+            .add(&time)?
+            .reshape((m, b, t, 1, e))?;
+        let pair = match c.token_order {
+            TokenOrder::ActionState => [&a, &s],
+            TokenOrder::StateAction => [&s, &a],
+        };
+        let tokens = Tensor::cat(&pair, 3)?.reshape((m, b * 2 * t, e))?;
+        let mut x = dropout(&self.ln_in.forward(&tokens)?, p, rng.as_deref_mut())?;
+
+        let mask: Vec<f32> = batch.mask.flatten_all()?.to_vec1()?;
+        let bias = causal_padding_bias(&mask, b, t, dev)?;
+        let (heads, dh) = (c.heads, e / c.heads);
+        let tt = 2 * t;
+        for blk in &self.blocks {
+            let h = blk.ln1.forward(&x)?;
+            let qkv = blk.qkv.forward(&h)?;
+            let split = |i: usize| -> Result<Tensor> {
+                Ok(qkv
+                    .narrow(2, i * e, e)?
+                    .reshape((m * b, tt, heads, dh))?
+                    .transpose(1, 2)?
+                    .contiguous()?)
+            };
+            let (q, k, v) = (split(0)?, split(1)?, split(2)?);
+            let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?
+                .reshape((m, b, heads, tt, tt))?
+                .broadcast_add(&bias)?;
+            let att = dropout(&softmax_last(&logits)?, p, rng.as_deref_mut())?.reshape((
+                m * b,
+                heads,
+                tt,
+                tt,
+            ))?;
+            let ctx = att
+                .matmul(&v)?
+                .transpose(1, 2)?
+                .contiguous()?
+                .reshape((m, b * tt, e))?;
+            x = (x + dropout(&blk.proj.forward(&ctx)?, p, rng.as_deref_mut())?)?;
+            let h = blk.ln2.forward(&x)?;
+            let f = blk.ff_out.forward(&blk.ff_in.forward(&h)?.gelu()?)?;
+            x = (x + dropout(&f, p, rng.as_deref_mut())?)?;
+        }
+        let x = self.ln_out.forward(&x)?;
+        // The second token of every step.
+        let hidden = x
+            .reshape((m, b, t, 2, e))?
+            .narrow(3, 1, 1)?
+            .reshape((m, n, e))?;
+        let (rewards, read_out) = match &self.head {
+            Head::Attention(proj) => {
+                let d = c.pref_attn_dim;
+                let qkv = proj.forward(&hidden)?;
+                let q = qkv.narrow(2, 0, d)?.reshape((m * b, t, d))?;
+                let k = qkv.narrow(2, d, d)?.reshape((m * b, t, d))?;
+                let v = qkv.narrow(2, 2 * d, 1)?.reshape((m * b, t, 1))?;
+                let key_bias = Tensor::from_vec(
+                    mask.iter()
+                        .map(|&x| if x > 0.0 { 0.0 } else { NEG })
+                        .collect::<Vec<f32>>(),
+                    (1, b, 1, t),
+                    dev,
+                )?;
+                let logits = q
+                    .contiguous()?
+                    .matmul(&k.contiguous()?.t()?)?
+                    .reshape((m, b, t, t))?
+                    .broadcast_add(&key_bias)?;
+                let att = softmax_last(&logits)?.reshape((m * b, t, t))?;
+                let z = att.matmul(&v.contiguous()?)?.reshape((m, b, t))?;
+                (v.reshape((m, b, t))?, z)
+            }
+            Head::Mlp(h1, h2) => {
+                let r = h2
+                    .forward(&h1.forward(&hidden)?.relu()?)?
+                    .reshape((m, b, t))?;
+                (r.clone(), r)
+            }
+        };
+        let rewards = rewards.broadcast_mul(&batch.mask)?;
+        let scores = masked_weighted_mean(&read_out.broadcast_mul(&batch.mask)?, batch)?;
+        Ok(NetOutput { rewards, scores })
+    }
+}
+
+/// Additive attention bias `[1, B, 1, 2T, 2T]`: causal over tokens, padded keys masked.
+fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result<Tensor> {
+    let tt = 2 * t;
+    let mut bias = vec![0.0f32; b * tt * tt];
+    for s in 0..b {
+        for i in 0..tt {
+            let row = &mut bias[(s * tt + i) * tt..(s * tt + i + 1) * tt];
+            for (j, v) in row.iter_mut().enumerate() {
+                if j > i || mask[s * t + j / 2] == 0.0 {
+                    *v = NEG;
+                }
+            }
+        }
+    }
+    Ok(Tensor::from_vec(bias, (1, b, 1, tt, tt), dev)?)
+}
