@@ -94,7 +94,7 @@ impl TransformerConfig {
             field,
             problem,
         };
-        if self.embed_dim == 0 || self.heads == 0 || self.embed_dim % self.heads != 0 {
+        if self.embed_dim == 0 || self.heads == 0 || !self.embed_dim.is_multiple_of(self.heads) {
             return Err(fail(
                 "embed_dim / heads",
                 format!(
