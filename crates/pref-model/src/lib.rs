@@ -13,16 +13,20 @@ pub mod mlp;
 pub mod model;
 pub mod neural;
 pub mod nn;
+pub mod relabel;
 pub mod transformer;
 
 pub use error::{Error, Result};
-pub use linear::{LinearInputs, LinearRewardConfig, LinearRewardModel};
+pub use linear::{
+    confidence_radius, ConfidenceSet, LinearInputs, LinearRewardConfig, LinearRewardModel,
+};
 pub use mlp::{Activation, MlpConfig, MlpNet, MlpRewardModel};
 pub use model::{
     member_preference_probabilities, preference_probabilities, score_items, EnsembleRewardModel,
     FitReport, PreferenceLearner, RewardAggregate, RewardModel, RewardStats,
 };
 pub use neural::{LrSchedule, MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
+pub use relabel::{relabel_rewards, RelabelConfig, RelabelWindow};
 pub use transformer::{TokenOrder, TransformerConfig, TransformerNet, TransformerRewardModel};
 
 #[cfg(test)]

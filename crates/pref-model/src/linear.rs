@@ -243,6 +243,178 @@ impl LinearRewardModel {
     }
 }
 
+/// The confidence set `C_k(δ) = {θ : ‖θ − θ̂_k‖_{Σ_k} ≤ β_k(δ)}` of Eq. 7 around the
+/// projected MLE.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfidenceSet {
+    /// The centre θ̂_k (projected MLE, Eq. 17).
+    pub center: DVector<f64>,
+    /// `Σ_k = λI + Σ_i z_i z_iᵀ` over the labels' feature differences.
+    pub sigma: DMatrix<f64>,
+    /// The radius β_k(δ) of Lemma 7.
+    pub beta: f64,
+}
+
+impl ConfidenceSet {
+    /// `‖θ − θ̂‖_Σ`.
+    pub fn distance(&self, theta: &DVector<f64>) -> f64 {
+        let d = theta - &self.center;
+        (d.dot(&(&self.sigma * &d))).max(0.0).sqrt()
+    }
+
+    /// Whether θ lies in the set.
+    pub fn contains(&self, theta: &DVector<f64>) -> bool {
+        self.distance(theta) <= self.beta * (1.0 + 1e-9)
+    }
+
+    /// The point of the boundary in direction `u` (any non-zero vector):
+    /// `θ̂ + β L⁻ᵀ u/‖u‖` with `Σ = LLᵀ`, so that `‖θ − θ̂‖_Σ = β`.
+    pub fn boundary_point(&self, u: &DVector<f64>) -> Result<DVector<f64>> {
+        let chol = self
+            .sigma
+            .clone()
+            .cholesky()
+            .ok_or_else(|| Error::Training {
+                model: "linear reward",
+                problem: "Σ_k is not positive definite".into(),
+            })?;
+        let unit = u / u.norm().max(f64::MIN_POSITIVE);
+        let x = chol
+            .l()
+            .transpose()
+            .solve_upper_triangular(&unit)
+            .ok_or_else(|| Error::Training {
+                model: "linear reward",
+                problem: "singular Cholesky factor of Σ_k".into(),
+            })?;
+        Ok(&self.center + self.beta * x)
+    }
+}
+
+/// `β_k(δ) = √λ + √(log(1/δ) + 2d·log(1 + k/(λd)))` (Lemma 7, from Faury et al. 2020) for
+/// `k` labels in dimension `d`.
+pub fn confidence_radius(k: usize, d: usize, lambda: f64, delta: f64) -> f64 {
+    let d = d.max(1) as f64;
+    lambda.sqrt() + ((1.0 / delta).ln() + 2.0 * d * (1.0 + k as f64 / (lambda * d)).ln()).sqrt()
+}
+
+impl LinearRewardModel {
+    /// `Σ_k = λI + Σ_i z_i z_iᵀ` over the labels' feature differences (λ = the model's `l2`).
+    pub fn design_matrix(&self, z: &DMatrix<f64>) -> DMatrix<f64> {
+        let d = self.dim();
+        z * z.transpose() + DMatrix::identity(d, d) * self.config.l2
+    }
+
+    /// `g_k(θ) = Σ_i σ(θᵀz_i) z_i + λθ` (Appendix A.1).
+    pub fn g(&self, z: &DMatrix<f64>, theta: &DVector<f64>) -> DVector<f64> {
+        let s = DVector::from_iterator(z.ncols(), z.tr_mul(theta).iter().map(|&m| sigmoid(m)));
+        z * s + self.config.l2 * theta
+    }
+
+    /// The projected MLE of Eq. 17: the regularised MLE (Eq. 16, what [`PreferenceLearner::fit`]
+    /// computes) when its norm is at most `bound` = W, else
+    /// `argmin_{‖θ‖ ≤ W} ‖g_k(θ) − g_k(θ̂_MLE)‖_{Σ_k⁻¹}` by projected gradient descent.
+    /// Leaves the model's θ at the MLE.
+    pub fn projected_mle(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+        bound: f64,
+    ) -> Result<DVector<f64>> {
+        if !(bound > 0.0 && bound.is_finite()) {
+            return Err(Error::Config {
+                config: "projected MLE",
+                field: "bound",
+                problem: format!("W must be positive and finite, found {bound}"),
+            });
+        }
+        self.fit(dataset, labels)?;
+        let mle = self.theta.clone();
+        if mle.norm() <= bound {
+            return Ok(mle);
+        }
+        let (z, _) = self.label_differences(dataset, labels)?;
+        let sigma_inv = self
+            .design_matrix(&z)
+            .try_inverse()
+            .ok_or_else(|| Error::Training {
+                model: "linear reward",
+                problem: "Σ_k is singular".into(),
+            })?;
+        let target = self.g(&z, &mle);
+        let objective = |t: &DVector<f64>| {
+            let r = self.g(&z, t) - &target;
+            r.dot(&(&sigma_inv * &r))
+        };
+        let project = |t: DVector<f64>| {
+            let n = t.norm();
+            if n > bound {
+                t * (bound / n)
+            } else {
+                t
+            }
+        };
+        let mut theta = project(mle.clone());
+        let mut f = objective(&theta);
+        let mut step = 1.0;
+        for _ in 0..2000 {
+            // ∇ = 2 J_gᵀ Σ⁻¹ (g(θ) − g*), J_g = Σ_i σ'(θᵀz_i) z_i z_iᵀ + λI.
+            let margins = z.tr_mul(&theta);
+            let mut zs = z.clone();
+            for (i, mut col) in zs.column_iter_mut().enumerate() {
+                let s = sigmoid(margins[i]);
+                col *= s * (1.0 - s);
+            }
+            let jac =
+                &zs * z.transpose() + DMatrix::identity(self.dim(), self.dim()) * self.config.l2;
+            let grad = 2.0 * jac.transpose() * (&sigma_inv * (self.g(&z, &theta) - &target));
+            let mut improved = false;
+            while step > 1e-14 {
+                let cand = project(&theta - step * &grad);
+                let fc = objective(&cand);
+                if fc < f {
+                    let moved = (&cand - &theta).norm();
+                    theta = cand;
+                    f = fc;
+                    step *= 2.0;
+                    improved = moved > 1e-12 * (1.0 + theta.norm());
+                    break;
+                }
+                step *= 0.5;
+            }
+            if !improved {
+                break;
+            }
+        }
+        Ok(theta)
+    }
+
+    /// The confidence set of Eq. 7 after fitting to `labels`: centre the projected MLE with
+    /// bound W, `Σ_k` over the labels, radius β_k(δ) with `k` = the number of labels.
+    pub fn confidence_set(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+        bound: f64,
+        delta: f64,
+    ) -> Result<ConfidenceSet> {
+        if !(delta > 0.0 && delta < 1.0) {
+            return Err(Error::Config {
+                config: "confidence set",
+                field: "delta",
+                problem: format!("must be in (0, 1), found {delta}"),
+            });
+        }
+        let center = self.projected_mle(dataset, labels, bound)?;
+        let (z, _) = self.label_differences(dataset, labels)?;
+        Ok(ConfidenceSet {
+            center,
+            sigma: self.design_matrix(&z),
+            beta: confidence_radius(labels.len(), self.dim(), self.config.l2, delta),
+        })
+    }
+}
+
 impl RewardModel for LinearRewardModel {
     fn obs_dim(&self) -> usize {
         self.obs_dim
@@ -368,5 +540,58 @@ mod tests {
         };
         let e = LinearRewardModel::new(cfg, 3, 1).unwrap_err().to_string();
         assert!(e.contains("`l2`"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod confidence_tests {
+    use super::*;
+    use crate::test_support::{labels, planted};
+
+    #[test]
+    fn beta_design_matrix_and_projection_follow_the_paper() {
+        // β_k(δ) for λ = 1, d = 2, k = 10, δ = 0.1: 1 + √(ln 10 + 4 ln 6).
+        let b = confidence_radius(10, 2, 1.0, 0.1);
+        assert!((b - (1.0 + (10f64.ln() + 4.0 * 6f64.ln()).sqrt())).abs() < 1e-12);
+        let theta = [1.5, -1.0, 0.5];
+        let ds = planted(&theta, 20, 6, 50);
+        let set = labels(&ds, 300, 6, 51);
+        let mut model = LinearRewardModel::new(LinearRewardConfig::default(), 3, 1).unwrap();
+        let (z, _) = model.label_differences(&ds, &set).unwrap();
+        let sigma = model.design_matrix(&z);
+        let mut manual = DMatrix::identity(3, 3);
+        for c in z.column_iter() {
+            manual += c * c.transpose();
+        }
+        assert!((sigma - manual).amax() < 1e-9);
+        // A generous bound leaves the MLE unchanged.
+        let cs = model.confidence_set(&ds, &set, 100.0, 0.05).unwrap();
+        assert!((&cs.center - model.theta()).amax() < 1e-12);
+        // The planted θ* lies in the set; a far point does not; boundary points are on it.
+        let truth = DVector::from_column_slice(&theta);
+        assert!(
+            cs.contains(&truth),
+            "distance {} > β {}",
+            cs.distance(&truth),
+            cs.beta
+        );
+        assert!(!cs.contains(&(&truth * 5.0)));
+        let p = cs
+            .boundary_point(&DVector::from_column_slice(&[0.3, -1.0, 2.0]))
+            .unwrap();
+        assert!((cs.distance(&p) - cs.beta).abs() < 1e-6);
+        // A tight bound projects into the ball and beats plain rescaling on Eq. 17's objective.
+        let w = 0.5 * model.theta().norm();
+        let proj = model.projected_mle(&ds, &set, w).unwrap();
+        assert!(proj.norm() <= w * (1.0 + 1e-9));
+        let sigma_inv = model.design_matrix(&z).try_inverse().unwrap();
+        let target = model.g(&z, model.theta());
+        let obj = |t: &DVector<f64>| {
+            let r = model.g(&z, t) - &target;
+            r.dot(&(&sigma_inv * &r))
+        };
+        let scaled = model.theta() * (w / model.theta().norm());
+        assert!(obj(&proj) <= obj(&scaled) + 1e-12);
+        assert!(model.projected_mle(&ds, &set, 0.0).is_err());
     }
 }

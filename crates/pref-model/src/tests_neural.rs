@@ -434,3 +434,52 @@ fn transformer_handles_padding_and_round_trips() {
         "{e}"
     );
 }
+
+#[test]
+fn relabelling_streams_blocks_and_sliding_windows() {
+    use crate::relabel::{relabel_rewards, RelabelConfig, RelabelWindow};
+    let ds = planted_with(3, 5, 13, 40, nonlinear);
+    // Markovian MLP: blocks of any length and chunking give the per-step rewards exactly.
+    let model = MlpRewardModel::new(mlp(2, 1, 41), 3, 1).unwrap();
+    let whole = model.step_rewards(&all_steps(&ds)).unwrap();
+    for (length, chunk) in [(4, 3), (13, 1), (100, 256)] {
+        let cfg = RelabelConfig {
+            window: RelabelWindow::Blocks { length },
+            chunk,
+        };
+        let r = relabel_rewards(&model, &ds, &cfg).unwrap();
+        assert_eq!(r.len(), ds.len());
+        for (a, b) in r.iter().zip(&whole) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+    // Transformer with sliding context: step t's reward is the last position of the window
+    // ending at t.
+    let pt_model = crate::TransformerRewardModel::new(pt(1, 1, 42), 3, 1).unwrap();
+    let cfg = RelabelConfig {
+        window: RelabelWindow::Sliding { length: 5 },
+        chunk: 7,
+    };
+    let r = relabel_rewards(&pt_model, &ds, &cfg).unwrap();
+    for (e, t) in [(0usize, 0usize), (0, 3), (2, 9), (4, 12)] {
+        let start = (t + 1).saturating_sub(5);
+        let seg: WeightedSegment = Segment::new(e, start, t + 1 - start).into();
+        let direct = pt_model
+            .step_rewards(&SegmentBatch::gather(&ds, &[seg]).unwrap())
+            .unwrap();
+        let got = r[e * 13 + t];
+        assert!(
+            (got - direct[t - start]).abs() < 1e-5,
+            "episode {e} step {t}: {got} vs {}",
+            direct[t - start]
+        );
+    }
+    let bad = RelabelConfig {
+        window: RelabelWindow::Blocks { length: 0 },
+        chunk: 1,
+    };
+    assert!(relabel_rewards(&model, &ds, &bad)
+        .unwrap_err()
+        .to_string()
+        .contains("length"));
+}
