@@ -4,6 +4,7 @@
 use criterion::{criterion_group, criterion_main};
 
 mod chain;
+mod reward_model;
 
-criterion_group!(benches, chain::bench);
+criterion_group!(benches, chain::bench, reward_model::bench);
 criterion_main!(benches);

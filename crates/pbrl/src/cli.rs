@@ -26,6 +26,34 @@ pub struct Cli {
 pub enum Command {
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
     Chain(ChainArgs),
+    /// Speed figures, each measured against its baseline in the same run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// What `pbrl bench` measures.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Reward-model training steps/s (MLP, PT paper, PT cpu preset), batched vs sequential
+    /// ensemble members, relabelling throughput.
+    RewardModel(RewardModelBenchArgs),
+}
+
+/// Flags of `pbrl bench reward-model`.
+#[derive(Debug, Args)]
+pub struct RewardModelBenchArgs {
+    /// Timed training steps per measurement (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    /// Ensemble members for the batched-vs-sequential comparison.
+    #[arg(long, default_value_t = 5)]
+    pub members: usize,
+    /// Only the models whose name contains this (e.g. `mlp`, `pt cpu`).
+    #[arg(long)]
+    pub only: Option<String>,
+    /// Also write the Markdown report here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// Which chain figure(s) to reproduce.
@@ -138,6 +166,19 @@ impl ChainArgs {
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Chain(args) => chain(args),
+        Command::Bench(BenchCommand::RewardModel(a)) => {
+            anyhow::ensure!(
+                a.steps >= 1 && a.members >= 1,
+                "--steps and --members must be at least 1"
+            );
+            let report = crate::bench::reward_model(a.steps, a.members, a.only.as_deref())?;
+            println!("{report}");
+            if let Some(path) = &a.out {
+                std::fs::write(path, &report)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            Ok(())
+        }
     }
 }
 

@@ -5,6 +5,7 @@
 //! lives here.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod cli;
 pub mod plot;
 pub mod report;

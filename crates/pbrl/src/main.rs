@@ -3,6 +3,11 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+
+/// mimalloc keeps freed tensor buffers for reuse instead of returning them to the kernel
+/// (glibc's malloc maps and unmaps large buffers, and every fresh page costs a fault).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use pbrl::cli::{run, Cli};
 
 fn main() -> ExitCode {

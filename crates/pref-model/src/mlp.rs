@@ -27,7 +27,7 @@ impl Activation {
     pub fn apply(self, x: &Tensor) -> Result<Tensor> {
         Ok(match self {
             Activation::Relu => x.relu()?,
-            Activation::Gelu => x.gelu()?,
+            Activation::Gelu => return crate::nn::gelu(x),
             Activation::Tanh => x.tanh()?,
         })
     }

@@ -156,9 +156,9 @@ impl BatchedLayerNorm {
         let centred = x.broadcast_sub(&mean)?;
         let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
         let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        Ok(normed
-            .broadcast_mul(self.gain.as_tensor())?
-            .broadcast_add(self.bias.as_tensor())?)
+        let shape = normed.dims().to_vec();
+        Ok(((normed * expand(self.gain.as_tensor(), &shape)?)?
+            + expand(self.bias.as_tensor(), &shape)?)?)
     }
 }
 
@@ -223,6 +223,13 @@ impl BatchedEmbedding {
     }
 }
 
+/// Materialises a per-member parameter `[M, 1, D]` broadcast to `[M, N, D]`. candle's binary
+/// ops take a slow element-by-element path when the broadcast axis sits between two real
+/// axes (the case `M > 1`); a block copy followed by a contiguous op is several times faster.
+pub fn expand(t: &Tensor, shape: &[usize]) -> Result<Tensor> {
+    Ok(t.broadcast_as(shape)?.contiguous()?)
+}
+
 /// Seeded inverted dropout: zero each entry with probability `p`, scale the rest by
 /// `1 / (1 − p)`. A no-op when `rng` is `None` (evaluation) or `p = 0`.
 pub fn dropout(x: &Tensor, p: f32, rng: Option<&mut StdRng>) -> Result<Tensor> {
@@ -267,4 +274,178 @@ pub fn shared_input(
 ) -> Result<Tensor> {
     let t = Tensor::from_slice(data, (1, rows, cols), device)?;
     Ok(t.broadcast_as((members, rows, cols))?.contiguous()?)
+}
+
+/// `√(2/π)`.
+const GELU_C: f32 = 0.797_884_6;
+/// The cubic coefficient of GELU's tanh approximation.
+const GELU_A: f32 = 0.044_715;
+
+/// `tanh` as a rational function of degree 13/6 (the approximation Eigen uses), accurate to
+/// a few ulp in f32 and free of libm calls, so the loop vectorises.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    const CLAMP: f32 = 7.905_311;
+    let x = x.clamp(-CLAMP, CLAMP);
+    let x2 = x * x;
+    let p = x2 * -2.760_768_5e-16 + 2.000_188e-13;
+    let p = x2 * p + -8.604_672e-11;
+    let p = x2 * p + 5.122_297e-8;
+    let p = x2 * p + 1.485_722_4e-5;
+    let p = x2 * p + 6.372_619_3e-4;
+    let p = x2 * p + 4.893_524_6e-3;
+    let q = x2 * 1.198_258_4e-6 + 1.185_347_1e-4;
+    let q = x2 * q + 2.268_434_6e-3;
+    let q = x2 * q + 4.893_525e-3;
+    x * p / q
+}
+
+fn contiguous_f32<'a>(
+    s: &'a candle_core::CpuStorage,
+    l: &candle_core::Layout,
+    op: &str,
+) -> candle_core::Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (candle_core::CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        (candle_core::CpuStorage::F32(_), None) => {
+            candle_core::bail!("{op}: input must be contiguous")
+        }
+        _ => candle_core::bail!("{op}: only f32 is supported"),
+    }
+}
+
+/// GELU (tanh approximation, as GPT-2) as one fused op with a fused backward: candle's own
+/// `gelu` computes `x³` with `powf` and allocates intermediates in its backward.
+struct Gelu;
+
+impl candle_core::CustomOp1 for Gelu {
+    fn name(&self) -> &'static str {
+        "pbrl-gelu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s: &candle_core::CpuStorage,
+        l: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let x = contiguous_f32(s, l, self.name())?;
+        let y: Vec<f32> = x
+            .iter()
+            .map(|&v| 0.5 * v * (1.0 + fast_tanh(GELU_C * (v + GELU_A * v * v * v))))
+            .collect();
+        Ok((candle_core::CpuStorage::F32(y), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(arg.apply_op2_no_bwd(&grad.contiguous()?, &GeluGrad)?))
+    }
+}
+
+/// `grad · GELU'(x)`.
+struct GeluGrad;
+
+impl candle_core::CustomOp2 for GeluGrad {
+    fn name(&self) -> &'static str {
+        "pbrl-gelu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let x = contiguous_f32(s1, l1, self.name())?;
+        let g = contiguous_f32(s2, l2, self.name())?;
+        let out: Vec<f32> = x
+            .iter()
+            .zip(g)
+            .map(|(&v, &g)| {
+                let t = fast_tanh(GELU_C * (v + GELU_A * v * v * v));
+                let dt = (1.0 - t * t) * GELU_C * (1.0 + 3.0 * GELU_A * v * v);
+                g * (0.5 * (1.0 + t) + 0.5 * v * dt)
+            })
+            .collect();
+        Ok((candle_core::CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// GELU with the tanh approximation, fused forward and backward (CPU; other devices use
+/// candle's composition).
+pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    if x.device().is_cpu() && x.dtype() == DType::F32 {
+        Ok(x.contiguous()?.apply_op1(Gelu)?)
+    } else {
+        Ok(x.gelu()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_tanh_matches_libm() {
+        let worst = (-20_000..20_000)
+            .map(|i| i as f32 / 1000.0)
+            .map(|x| (fast_tanh(x) - x.tanh()).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 2e-6, "max error {worst}");
+    }
+
+    #[test]
+    fn fused_gelu_matches_candle_in_value_and_gradient() {
+        let x = Var::from_tensor(
+            &Tensor::from_vec(
+                (-40..40).map(|i| i as f32 / 8.0).collect::<Vec<f32>>(),
+                80,
+                &Device::Cpu,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        let ours = gelu(x.as_tensor()).unwrap();
+        let theirs = x.as_tensor().gelu().unwrap();
+        let d = (&ours - &theirs)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-5, "forward differs by {d}");
+        let w = Tensor::from_vec(
+            (0..80).map(|i| (i as f32).sin()).collect::<Vec<f32>>(),
+            80,
+            &Device::Cpu,
+        )
+        .unwrap();
+        let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (theirs * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let (a, b) = (
+            g1.get(x.as_tensor()).unwrap(),
+            g2.get(x.as_tensor()).unwrap(),
+        );
+        let d = (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "gradient differs by {d}");
+    }
 }

@@ -17,7 +17,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::neural::{masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel};
-use crate::nn::{dropout, softmax_last, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params};
+use crate::nn::{
+    dropout, gelu, softmax_last, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params,
+};
 
 /// Order of the two tokens of each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -260,31 +262,34 @@ impl MemberNet for TransformerNet {
         for blk in &self.blocks {
             let h = blk.ln1.forward(&x)?;
             let qkv = blk.qkv.forward(&h)?;
+            // Heads-major layout [M, H, B, 2T, dh]: the bias [B, 2T, 2T] then broadcasts over
+            // the leading (M, H) axes, candle's fast broadcast path.
             let split = |i: usize| -> Result<Tensor> {
                 Ok(qkv
                     .narrow(2, i * e, e)?
-                    .reshape((m * b, tt, heads, dh))?
-                    .transpose(1, 2)?
-                    .contiguous()?)
+                    .reshape((m, b, tt, heads, dh))?
+                    .permute((0, 3, 1, 2, 4))?
+                    .contiguous()?
+                    .reshape((m * heads * b, tt, dh))?)
             };
             let (q, k, v) = (split(0)?, split(1)?, split(2)?);
             let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?
-                .reshape((m, b, heads, tt, tt))?
+                .reshape((m * heads, b * tt * tt))?
                 .broadcast_add(&bias)?;
-            let att = dropout(&softmax_last(&logits)?, p, rng.as_deref_mut())?.reshape((
-                m * b,
-                heads,
-                tt,
-                tt,
-            ))?;
+            let att = dropout(
+                &softmax_last(&logits.reshape((m * heads * b, tt, tt))?)?,
+                p,
+                rng.as_deref_mut(),
+            )?;
             let ctx = att
                 .matmul(&v)?
-                .transpose(1, 2)?
+                .reshape((m, heads, b, tt, dh))?
+                .permute((0, 2, 3, 1, 4))?
                 .contiguous()?
                 .reshape((m, b * tt, e))?;
             x = (x + dropout(&blk.proj.forward(&ctx)?, p, rng.as_deref_mut())?)?;
             let h = blk.ln2.forward(&x)?;
-            let f = blk.ff_out.forward(&blk.ff_in.forward(&h)?.gelu()?)?;
+            let f = blk.ff_out.forward(&gelu(&blk.ff_in.forward(&h)?)?)?;
             x = (x + dropout(&f, p, rng.as_deref_mut())?)?;
         }
         let x = self.ln_out.forward(&x)?;
@@ -300,18 +305,24 @@ impl MemberNet for TransformerNet {
                 let q = qkv.narrow(2, 0, d)?.reshape((m * b, t, d))?;
                 let k = qkv.narrow(2, d, d)?.reshape((m * b, t, d))?;
                 let v = qkv.narrow(2, 2 * d, 1)?.reshape((m * b, t, 1))?;
-                let key_bias = Tensor::from_vec(
-                    mask.iter()
+                // Padded keys masked for every query: [B, T, T] broadcast over members.
+                let mut key_bias = Vec::with_capacity(b * t * t);
+                for s in 0..b {
+                    let row: Vec<f32> = mask[s * t..(s + 1) * t]
+                        .iter()
                         .map(|&x| if x > 0.0 { 0.0 } else { NEG })
-                        .collect::<Vec<f32>>(),
-                    (1, b, 1, t),
-                    dev,
-                )?;
+                        .collect();
+                    for _ in 0..t {
+                        key_bias.extend_from_slice(&row);
+                    }
+                }
+                let key_bias = Tensor::from_vec(key_bias, (1, b * t * t), dev)?;
                 let logits = q
                     .contiguous()?
                     .matmul(&k.contiguous()?.t()?)?
-                    .reshape((m, b, t, t))?
-                    .broadcast_add(&key_bias)?;
+                    .reshape((m, b * t * t))?
+                    .broadcast_add(&key_bias)?
+                    .reshape((m, b, t, t))?;
                 let att = softmax_last(&logits)?.reshape((m * b, t, t))?;
                 let z = att.matmul(&v.contiguous()?)?.reshape((m, b, t))?;
                 (v.reshape((m, b, t))?, z)
@@ -329,7 +340,7 @@ impl MemberNet for TransformerNet {
     }
 }
 
-/// Additive attention bias `[1, B, 1, 2T, 2T]`: causal over tokens, padded keys masked.
+/// Additive attention bias `[1, B·2T·2T]`: causal over tokens, padded keys masked.
 fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result<Tensor> {
     let tt = 2 * t;
     let mut bias = vec![0.0f32; b * tt * tt];
@@ -343,5 +354,5 @@ fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result
             }
         }
     }
-    Ok(Tensor::from_vec(bias, (1, b, 1, tt, tt), dev)?)
+    Ok(Tensor::from_vec(bias, (1, b * tt * tt), dev)?)
 }

@@ -1,0 +1,274 @@
+//! `pbrl bench`: speed figures measured in one invocation, each against its baseline.
+
+use std::fmt::Write;
+use std::time::Instant;
+
+use datasets::{
+    DatasetBuilder, LabelRecord, OfflineDataset, PreferenceLabel, PreferenceSet, Segment,
+    Transition, WeightedSegment,
+};
+use pref_model::{
+    relabel_rewards, MemberNet, MlpConfig, MlpNet, NeuralConfig, NeuralRewardModel,
+    PreferenceLearner, RelabelConfig, RelabelWindow, TrainConfig, TransformerConfig,
+    TransformerNet,
+};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+/// Meta-World observation and action widths and episode length.
+const OBS: usize = 39;
+const ACT: usize = 4;
+const EPISODE: usize = 500;
+
+/// A random dataset of `episodes` Meta-World-sized episodes.
+pub fn synthetic_dataset(episodes: usize, seed: u64) -> anyhow::Result<OfflineDataset> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut b = DatasetBuilder::new(OBS, ACT, true);
+    for _ in 0..episodes {
+        for t in 0..EPISODE {
+            let o: Vec<f32> = (0..OBS).map(|_| rng.sample(StandardNormal)).collect();
+            let a: Vec<f32> = (0..ACT).map(|_| rng.sample(StandardNormal)).collect();
+            b.push(Transition {
+                observation: &o,
+                action: &a,
+                next_observation: &o,
+                reward: Some(o[0]),
+                terminal: false,
+                timeout: t + 1 == EPISODE,
+            })?;
+        }
+        b.end_episode();
+    }
+    Ok(b.finish(
+        "synthetic-bench",
+        serde_json::json!({ "episodes": episodes, "seed": seed }),
+    )?)
+}
+
+/// `pairs` random labelled pairs of segments of `length` steps.
+pub fn synthetic_labels(
+    ds: &OfflineDataset,
+    pairs: usize,
+    length: usize,
+    seed: u64,
+) -> anyhow::Result<PreferenceSet> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut set = PreferenceSet::new();
+    for round in 0..pairs {
+        let mut item = || {
+            let e = rng.random_range(0..ds.num_episodes());
+            let s = rng.random_range(0..=EPISODE - length);
+            WeightedSegment::unweighted(Segment::new(e, s, length))
+        };
+        let (first, second) = (item(), item());
+        set.push(LabelRecord {
+            first,
+            second,
+            label: if round % 2 == 0 {
+                PreferenceLabel::First
+            } else {
+                PreferenceLabel::Second
+            },
+            dataset_hash: ds.hash().into(),
+            segment_length: length,
+            teacher: "synthetic".into(),
+            strategy: "bench".into(),
+            round,
+            seed,
+        })?;
+    }
+    Ok(set)
+}
+
+fn train(steps: usize, pairs: usize) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch_pairs: pairs,
+        eval_every: usize::MAX,
+        ..TrainConfig::default()
+    }
+}
+
+/// Seconds per training step of `members` batched members, measured over `steps` steps after
+/// one warm-up step.
+fn seconds_per_step<N: MemberNet>(
+    net: &N::Config,
+    members: usize,
+    ds: &OfflineDataset,
+    labels: &PreferenceSet,
+    steps: usize,
+) -> anyhow::Result<f64> {
+    let cfg = |steps| NeuralConfig {
+        net: net.clone(),
+        members,
+        seed: 0,
+        aggregate: Default::default(),
+        train: train(steps, labels.len()),
+    };
+    let mut model = NeuralRewardModel::<N>::new(cfg(1), OBS, ACT)?;
+    model.fit(ds, labels)?;
+    *model.train_config_mut() = train(steps, labels.len());
+    let t = Instant::now();
+    model.fit(ds, labels)?;
+    Ok(t.elapsed().as_secs_f64() / steps as f64)
+}
+
+/// One model family measured by the reward-model bench.
+struct Family {
+    name: &'static str,
+    run: fn(usize, &OfflineDataset, &PreferenceSet, usize) -> anyhow::Result<f64>,
+    relabel: fn(&OfflineDataset) -> anyhow::Result<f64>,
+}
+
+fn mlp_step(m: usize, ds: &OfflineDataset, l: &PreferenceSet, s: usize) -> anyhow::Result<f64> {
+    seconds_per_step::<MlpNet>(&MlpConfig::default(), m, ds, l, s)
+}
+
+fn pt_step(m: usize, ds: &OfflineDataset, l: &PreferenceSet, s: usize) -> anyhow::Result<f64> {
+    let c = TransformerConfig {
+        max_episode_steps: EPISODE,
+        ..TransformerConfig::paper()
+    };
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+}
+
+fn pt_cpu_step(m: usize, ds: &OfflineDataset, l: &PreferenceSet, s: usize) -> anyhow::Result<f64> {
+    let c = TransformerConfig {
+        max_episode_steps: EPISODE,
+        ..TransformerConfig::cpu()
+    };
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+}
+
+/// Transitions relabelled per second (blocks of 100 steps).
+fn relabel_speed<N: MemberNet>(net: N::Config, ds: &OfflineDataset) -> anyhow::Result<f64> {
+    let model = NeuralRewardModel::<N>::new(
+        NeuralConfig {
+            net,
+            members: 1,
+            seed: 0,
+            aggregate: Default::default(),
+            train: TrainConfig::default(),
+        },
+        OBS,
+        ACT,
+    )?;
+    let cfg = RelabelConfig {
+        window: RelabelWindow::Blocks { length: 100 },
+        chunk: 64,
+    };
+    let t = Instant::now();
+    let r = relabel_rewards(&model, ds, &cfg)?;
+    Ok(r.len() as f64 / t.elapsed().as_secs_f64())
+}
+
+fn mlp_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<MlpNet>(MlpConfig::default(), ds)
+}
+
+fn pt_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<TransformerNet>(
+        TransformerConfig {
+            max_episode_steps: EPISODE,
+            ..TransformerConfig::paper()
+        },
+        ds,
+    )
+}
+
+fn pt_cpu_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<TransformerNet>(
+        TransformerConfig {
+            max_episode_steps: EPISODE,
+            ..TransformerConfig::cpu()
+        },
+        ds,
+    )
+}
+
+const FAMILIES: [Family; 3] = [
+    Family {
+        name: "MLP 3×256",
+        run: mlp_step,
+        relabel: mlp_relabel,
+    },
+    Family {
+        name: "PT paper (256, 1 layer, 4 heads)",
+        run: pt_step,
+        relabel: pt_relabel,
+    },
+    Family {
+        name: "PT cpu preset (64, 1 layer, 2 heads)",
+        run: pt_cpu_step,
+        relabel: pt_cpu_relabel,
+    },
+];
+
+/// Runs the reward-model bench and returns its Markdown report.
+pub fn reward_model(steps: usize, members: usize, only: Option<&str>) -> anyhow::Result<String> {
+    let ds = synthetic_dataset(40, 1)?;
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up; \
+         {threads} CPU threads available; candle CPU backend.\n"
+    );
+    let _ = writeln!(out, "| model | pairs × length | s / step | steps / s |");
+    let _ = writeln!(out, "|---|---|---|---|");
+    let families: Vec<&Family> = FAMILIES
+        .iter()
+        .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
+        .collect();
+    for f in &families {
+        for (pairs, length) in [(10, 50), (64, 50), (10, 100), (64, 100)] {
+            let labels = synthetic_labels(&ds, pairs, length, 2)?;
+            let s = (f.run)(1, &ds, &labels, steps)?;
+            let _ = writeln!(
+                out,
+                "| {} | {pairs} × {length} | {s:.4} | {:.2} |",
+                f.name,
+                1.0 / s
+            );
+            eprintln!("{} {pairs}×{length}: {s:.4} s/step", f.name);
+        }
+    }
+    let _ = writeln!(
+        out,
+        "\n## {members} batched members against {members} sequential members (10 pairs × 50)\n"
+    );
+    let _ = writeln!(
+        out,
+        "| model | batched s / step | sequential s / step | speed-up |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|");
+    let labels = synthetic_labels(&ds, 10, 50, 3)?;
+    for f in &families {
+        let batched = (f.run)(members, &ds, &labels, steps)?;
+        let single = (f.run)(1, &ds, &labels, steps)?;
+        let sequential = single * members as f64;
+        let _ = writeln!(
+            out,
+            "| {} | {batched:.4} | {sequential:.4} | {:.2}× |",
+            f.name,
+            sequential / batched
+        );
+        eprintln!(
+            "{} ensemble: batched {batched:.4}, sequential {sequential:.4}",
+            f.name
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n## Relabelling throughput (windows of 100 steps, {} transitions)\n",
+        ds.len()
+    );
+    let _ = writeln!(out, "| model | transitions / s | segments of 100 / s |");
+    let _ = writeln!(out, "|---|---|---|");
+    for f in &families {
+        let tps = (f.relabel)(&ds)?;
+        let _ = writeln!(out, "| {} | {tps:.0} | {:.1} |", f.name, tps / 100.0);
+    }
+    Ok(out)
+}
