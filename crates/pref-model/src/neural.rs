@@ -94,8 +94,9 @@ pub trait MemberNet: Sized {
 pub enum LrSchedule {
     /// The same rate throughout.
     Constant,
-    /// Linear warm-up from 0 over `warmup_fraction` of the steps, then cosine decay to 0
-    /// (Preference Transformer).
+    /// The Preference Transformer's schedule (optax `warmup_cosine_decay_schedule` as its
+    /// official code configures it): start at `lr`, rise linearly to `peak_factor × lr` over
+    /// `warmup_fraction` of the steps, then cosine-decay back to `lr`.
     #[default]
     WarmupCosine,
 }
@@ -116,6 +117,8 @@ pub struct TrainConfig {
     pub schedule: LrSchedule,
     /// Fraction of steps spent warming up (for `warmup_cosine`).
     pub warmup_fraction: f64,
+    /// Peak learning rate as a multiple of `lr` (for `warmup_cosine`; 10 in PT's code).
+    pub peak_factor: f64,
     /// Fraction of labels held out for early stopping (0: none; needs at least 5 labels).
     pub holdout_fraction: f64,
     /// Steps between held-out evaluations.
@@ -135,6 +138,7 @@ impl Default for TrainConfig {
             weight_decay: 1e-4,
             schedule: LrSchedule::WarmupCosine,
             warmup_fraction: 0.1,
+            peak_factor: 10.0,
             holdout_fraction: 0.0,
             eval_every: 50,
             patience: 0,
@@ -156,6 +160,12 @@ impl TrainConfig {
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(fail("lr", format!("must be positive, found {}", self.lr)));
+        }
+        if !(self.peak_factor >= 1.0 && self.peak_factor.is_finite()) {
+            return Err(fail(
+                "peak_factor",
+                format!("must be a finite number >= 1, found {}", self.peak_factor),
+            ));
         }
         if !(0.0..1.0).contains(&self.warmup_fraction) {
             return Err(fail(
@@ -183,11 +193,12 @@ impl TrainConfig {
                 let total = self.steps.max(1) as f64;
                 let warm = (self.warmup_fraction * total).floor();
                 let s = step as f64;
+                let rise = self.lr * (self.peak_factor - 1.0);
                 if s < warm {
-                    self.lr * (s + 1.0) / warm
+                    self.lr + rise * s / warm
                 } else {
                     let t = (s - warm) / (total - warm).max(1.0);
-                    self.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+                    self.lr + rise * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
                 }
             }
         }

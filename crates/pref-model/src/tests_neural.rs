@@ -483,3 +483,29 @@ fn relabelling_streams_blocks_and_sliding_windows() {
         .to_string()
         .contains("length"));
 }
+
+#[test]
+fn the_schedule_warms_up_to_the_peak_and_decays_back() {
+    let c = TrainConfig {
+        steps: 100,
+        lr: 1e-4,
+        warmup_fraction: 0.1,
+        peak_factor: 10.0,
+        ..TrainConfig::default()
+    };
+    assert!((c.lr_at(0) - 1e-4).abs() < 1e-12);
+    assert!((c.lr_at(10) - 1e-3).abs() < 1e-12);
+    assert!(c.lr_at(5) > c.lr_at(0) && c.lr_at(5) < c.lr_at(10));
+    assert!(c.lr_at(55) < c.lr_at(20) && c.lr_at(99) < 1.1e-4);
+    let flat = TrainConfig {
+        schedule: crate::LrSchedule::Constant,
+        ..c.clone()
+    };
+    assert_eq!(flat.lr_at(50), 1e-4);
+    assert!(TrainConfig {
+        peak_factor: 0.5,
+        ..c
+    }
+    .validate()
+    .is_err());
+}
