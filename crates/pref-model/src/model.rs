@@ -33,6 +33,12 @@ pub trait RewardModel {
             .map(|b| batch.weighted_sum(&rewards, b))
             .collect())
     }
+
+    /// The model as an ensemble, for strategies that need its members (VD, disagreement);
+    /// `None` for single models.
+    fn as_ensemble(&self) -> Option<&dyn EnsembleRewardModel> {
+        None
+    }
 }
 
 /// Checks that a batch has the widths a model expects.

@@ -590,6 +590,10 @@ impl<N: MemberNet> RewardModel for NeuralRewardModel<N> {
         }
         Ok(out)
     }
+
+    fn as_ensemble(&self) -> Option<&dyn EnsembleRewardModel> {
+        Some(self)
+    }
 }
 
 impl<N: MemberNet> EnsembleRewardModel for NeuralRewardModel<N> {

@@ -10,16 +10,24 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod opride;
 pub mod query_loop;
+pub mod simulated;
 pub mod strategy;
 pub mod teacher;
 pub mod weights;
 
 pub use error::{Error, Result};
+pub use opride::{
+    value_difference_select, OprideConfig, OprideStrategy, RandomWeights, VdChoice, VdForm,
+};
 pub use query_loop::{run_query_loop, QueryLoopConfig, QueryLoopSummary, QueryRound};
+pub use simulated::SimulatedTeacher;
 pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};
 pub use teacher::{Answer, ScriptedTeacher, Teacher};
 pub use weights::WeightScheme;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_opride;

@@ -1,0 +1,344 @@
+//! OPRIDE's query selection (Algorithm 1) as three switchable modules, so every ablation is
+//! a configuration: **RW** random temporal weights (Eq. 11), **OB** the optimistic bonus
+//! `r̃_i = r_i + kσ` (Eq. 12), **VD** value-difference selection (Eq. 9 form by default, the
+//! printed Eq. 13 as an option).
+//!
+//! VD is `O(M²·n)`: with `D_ij(x) = Ṽ_i(x) − Ṽ_j(x)` the best pair for members `(i, j)` is
+//! `(argmax D_ij, argmin D_ij)`, so no `O(n²)` search over item pairs is needed. Per-step
+//! rewards do not depend on the weights: the ensemble runs once per base segment per round
+//! and every weighting reuses its rewards.
+
+use rand::rngs::StdRng;
+use rand::seq::index::sample;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use datasets::{PreferencePair, Segment, SegmentBatch, WeightedSegment};
+use pref_model::RewardStats;
+
+use crate::error::{Error, Result};
+use crate::strategy::{already_asked, QueryContext, QueryStrategy};
+use crate::weights::WeightScheme;
+
+/// Which disagreement VD maximises over item pairs `(x¹, x²)` and member pairs `(i, j)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum VdForm {
+    /// Eq. 9: `|(Ṽ_i(x¹) − Ṽ_j(x¹)) − (Ṽ_i(x²) − Ṽ_j(x²))|`, the members' disagreement about
+    /// the pair's value difference (the default; see PAPER.md on the typo).
+    #[default]
+    Eq9,
+    /// Eq. 13 as printed: `|(Ṽ_i(x¹) − Ṽ_j(x²)) − (Ṽ_i(x²) − Ṽ_j(x¹))|`, which expands to a
+    /// sum of the two members' margins rather than a disagreement.
+    Eq13Printed,
+}
+
+/// The best item pair found by VD.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VdChoice {
+    /// First item (index into the values).
+    pub first: usize,
+    /// Second item.
+    pub second: usize,
+    /// The member pair that disagrees most.
+    pub members: (usize, usize),
+    /// The disagreement score.
+    pub score: f64,
+}
+
+/// Candidates kept per member pair and side; enough to skip already-asked pairs.
+const TOP_K: usize = 16;
+
+fn key(values: &[Vec<f64>], form: VdForm, i: usize, j: usize, x: usize) -> f64 {
+    match form {
+        VdForm::Eq9 => values[i][x] - values[j][x],
+        VdForm::Eq13Printed => values[i][x] + values[j][x],
+    }
+}
+
+/// VD selection over `values[member][item]`: the item pair and member pair with the largest
+/// score, skipping pairs for which `excluded(x¹, x²)` holds (already asked) and identical
+/// items. `O(M²·n)`. `None` when fewer than two items or every candidate is excluded.
+pub fn value_difference_select(
+    values: &[Vec<f64>],
+    form: VdForm,
+    excluded: impl Fn(usize, usize) -> bool,
+) -> Option<VdChoice> {
+    let m = values.len();
+    let n = values.first().map_or(0, Vec::len);
+    if n < 2 {
+        return None;
+    }
+    let mut best: Option<VdChoice> = None;
+    // With one member the disagreement is zero; Eq. 13's form still ranks margins.
+    let member_pairs: Vec<(usize, usize)> = if m == 1 {
+        vec![(0, 0)]
+    } else {
+        (0..m)
+            .flat_map(|i| ((i + 1)..m).map(move |j| (i, j)))
+            .collect()
+    };
+    for (i, j) in member_pairs {
+        // Top-K largest and smallest keys in one pass.
+        let mut hi: Vec<(f64, usize)> = Vec::with_capacity(TOP_K + 1);
+        let mut lo: Vec<(f64, usize)> = Vec::with_capacity(TOP_K + 1);
+        for x in 0..n {
+            let k = key(values, form, i, j, x);
+            if hi.len() < TOP_K || k > hi[hi.len() - 1].0 {
+                let pos = hi.partition_point(|e| e.0 >= k);
+                hi.insert(pos, (k, x));
+                hi.truncate(TOP_K);
+            }
+            if lo.len() < TOP_K || k < lo[lo.len() - 1].0 {
+                let pos = lo.partition_point(|e| e.0 <= k);
+                lo.insert(pos, (k, x));
+                lo.truncate(TOP_K);
+            }
+        }
+        for &(kh, xh) in &hi {
+            for &(kl, xl) in &lo {
+                let score = kh - kl;
+                if best.is_some_and(|b| score <= b.score) {
+                    break;
+                }
+                if xh != xl && !excluded(xh, xl) {
+                    best = Some(VdChoice {
+                        first: xh,
+                        second: xl,
+                        members: (i, j),
+                        score,
+                    });
+                    break;
+                }
+            }
+        }
+    }
+    best
+}
+
+/// RW: how the augmented pool `D_aug` is built from the base segments.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RandomWeights {
+    /// Weight distribution.
+    pub scheme: WeightScheme,
+    /// Weightings `L` per base segment.
+    pub per_segment: usize,
+    /// `|D_aug|` (10 000 in the paper): base segments are subsampled to fit.
+    pub pool_size: usize,
+}
+
+impl Default for RandomWeights {
+    fn default() -> Self {
+        Self {
+            scheme: WeightScheme::ClippedGaussian,
+            per_segment: 10,
+            pool_size: 10_000,
+        }
+    }
+}
+
+/// OPRIDE's selection modules; `None` switches a module off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OprideConfig {
+    /// RW: random weights on the candidate segments.
+    pub random_weights: Option<RandomWeights>,
+    /// OB: the bonus coefficient k of `μ + kσ` in the selection values (0.1 in the paper).
+    pub optimism: Option<f32>,
+    /// VD: value-difference selection; off: uniform pairs from the (augmented) pool.
+    pub value_difference: Option<VdForm>,
+}
+
+impl Default for OprideConfig {
+    fn default() -> Self {
+        Self {
+            random_weights: Some(RandomWeights::default()),
+            optimism: Some(0.1),
+            value_difference: Some(VdForm::Eq9),
+        }
+    }
+}
+
+/// The OPRIDE query strategy.
+#[derive(Debug, Clone)]
+pub struct OprideStrategy {
+    config: OprideConfig,
+    /// `D_aug`, built from the pool on first use: (base segment index, weights).
+    augmented: Option<Vec<(usize, Option<Vec<f32>>)>>,
+    /// The last round's choice (for logging).
+    last: Option<VdChoice>,
+}
+
+impl OprideStrategy {
+    /// A strategy with the given modules.
+    pub fn new(config: OprideConfig) -> Result<Self> {
+        if let Some(rw) = config.random_weights {
+            if rw.per_segment == 0 || rw.pool_size < 2 {
+                return Err(Error::Config {
+                    config: "OPRIDE",
+                    field: "random_weights",
+                    problem: format!(
+                        "per_segment must be >= 1 and pool_size >= 2, found {} / {}",
+                        rw.per_segment, rw.pool_size
+                    ),
+                });
+            }
+        }
+        if config
+            .optimism
+            .is_some_and(|k| !(k >= 0.0 && k.is_finite()))
+        {
+            return Err(Error::Config {
+                config: "OPRIDE",
+                field: "optimism",
+                problem: format!("k must be finite and >= 0, found {:?}", config.optimism),
+            });
+        }
+        Ok(Self {
+            config,
+            augmented: None,
+            last: None,
+        })
+    }
+
+    /// The last round's VD choice.
+    pub fn last_choice(&self) -> Option<VdChoice> {
+        self.last
+    }
+
+    fn build_pool(&self, pool: &[Segment], rng: &mut StdRng) -> Vec<(usize, Option<Vec<f32>>)> {
+        match self.config.random_weights {
+            None => (0..pool.len()).map(|b| (b, None)).collect(),
+            Some(rw) => {
+                let bases = (rw.pool_size / rw.per_segment).clamp(1, pool.len());
+                let chosen = sample(rng, pool.len(), bases).into_vec();
+                let mut out = Vec::with_capacity(bases * rw.per_segment);
+                for b in chosen {
+                    for _ in 0..rw.per_segment {
+                        let w = if rw.scheme.is_unweighted() {
+                            None
+                        } else {
+                            Some(rw.scheme.sample(pool[b].length, rng))
+                        };
+                        out.push((b, w));
+                    }
+                }
+                out
+            }
+        }
+    }
+
+    fn item(pool: &[Segment], x: &(usize, Option<Vec<f32>>)) -> WeightedSegment {
+        WeightedSegment {
+            segment: pool[x.0],
+            weights: x.1.clone(),
+        }
+    }
+}
+
+impl QueryStrategy for OprideStrategy {
+    fn name(&self) -> String {
+        let c = &self.config;
+        let mut parts = vec!["PT".to_string()];
+        let mut mods = Vec::new();
+        if c.optimism.is_some() {
+            mods.push("OB");
+        }
+        if c.value_difference.is_some() {
+            mods.push("VD");
+        }
+        if c.random_weights.is_some() {
+            mods.push("RW");
+        }
+        if !mods.is_empty() {
+            parts.push(format!("({})", mods.join(" + ")));
+        }
+        if c.value_difference == Some(VdForm::Eq13Printed) {
+            parts.push("[eq13]".into());
+        }
+        format!("opride:{}", parts.join(" "))
+    }
+
+    fn select(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        rng: &mut StdRng,
+    ) -> Result<Option<PreferencePair>> {
+        if ctx.pool.len() < 2 {
+            return Err(Error::Pool(format!(
+                "needs at least 2 candidate segments, found {}",
+                ctx.pool.len()
+            )));
+        }
+        if self.augmented.is_none() {
+            self.augmented = Some(self.build_pool(ctx.pool, rng));
+        }
+        let aug = self.augmented.as_deref().unwrap_or_default();
+        let pool = ctx.pool;
+        let pair_of = |a: usize, b: usize| PreferencePair {
+            first: Self::item(pool, &aug[a]),
+            second: Self::item(pool, &aug[b]),
+        };
+        let Some(form) = self.config.value_difference else {
+            // Uniform pairs from the (augmented) pool.
+            for _ in 0..64 {
+                let a = rng.random_range(0..aug.len());
+                let b = rng.random_range(0..aug.len());
+                if a != b {
+                    let p = pair_of(a, b);
+                    if p.first != p.second && !already_asked(ctx.asked, &p) {
+                        return Ok(Some(p));
+                    }
+                }
+            }
+            return Ok(None);
+        };
+        let ensemble = ctx.model.and_then(|m| m.as_ensemble()).ok_or_else(|| {
+            Error::Pool("value-difference selection needs an ensemble reward model".into())
+        })?;
+        // Reward inference once per base segment used by the pool.
+        let mut bases: Vec<usize> = aug.iter().map(|x| x.0).collect();
+        bases.sort_unstable();
+        bases.dedup();
+        let items: Vec<WeightedSegment> = bases.iter().map(|&b| pool[b].into()).collect();
+        let batch = SegmentBatch::gather(ctx.dataset, &items)?;
+        let mut members = ensemble.member_step_rewards(&batch)?;
+        if let Some(k) = self.config.optimism {
+            let stats = RewardStats::from_members(&members);
+            for r in &mut members {
+                for (v, s) in r.iter_mut().zip(&stats.std) {
+                    *v += k * s;
+                }
+            }
+        }
+        let row_of: std::collections::HashMap<usize, usize> =
+            bases.iter().enumerate().map(|(r, &b)| (b, r)).collect();
+        let t = batch.steps;
+        let values: Vec<Vec<f64>> = members
+            .iter()
+            .map(|r| {
+                aug.iter()
+                    .map(|(b, w)| {
+                        let row = row_of[b] * t;
+                        let len = pool[*b].length;
+                        (0..len)
+                            .map(|h| {
+                                f64::from(r[row + h]) * w.as_ref().map_or(1.0, |w| f64::from(w[h]))
+                            })
+                            .sum()
+                    })
+                    .collect()
+            })
+            .collect();
+        let choice = value_difference_select(&values, form, |a, b| {
+            let p = pair_of(a, b);
+            p.first == p.second || already_asked(ctx.asked, &p)
+        });
+        self.last = choice;
+        if let Some(c) = choice {
+            tracing::info!(score = c.score, members = ?c.members, first = c.first, second = c.second, "OPRIDE VD choice");
+        }
+        Ok(choice.map(|c| pair_of(c.first, c.second)))
+    }
+}

@@ -1,0 +1,309 @@
+//! Tests of OPRIDE's selection and of the simulated teachers.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use datasets::{
+    DatasetBuilder, OfflineDataset, PreferenceLabel, PreferencePair, PreferenceSet, Segment,
+    WeightedSegment,
+};
+use pref_model::{MlpConfig, MlpRewardModel, NeuralConfig, TrainConfig};
+
+use crate::{
+    run_query_loop, value_difference_select, Answer, OprideConfig, OprideStrategy, QueryLoopConfig,
+    QueryStrategy, RandomWeights, ScriptedTeacher, SimulatedTeacher, Teacher, VdForm, WeightScheme,
+};
+
+fn brute(values: &[Vec<f64>], form: VdForm) -> f64 {
+    let (m, n) = (values.len(), values[0].len());
+    let mut best = f64::NEG_INFINITY;
+    for i in 0..m {
+        for j in (i + 1)..m {
+            for a in 0..n {
+                for b in 0..n {
+                    if a == b {
+                        continue;
+                    }
+                    let s = match form {
+                        VdForm::Eq9 => {
+                            (values[i][a] - values[j][a]) - (values[i][b] - values[j][b])
+                        }
+                        VdForm::Eq13Printed => {
+                            (values[i][a] - values[j][b]) - (values[i][b] - values[j][a])
+                        }
+                    };
+                    best = best.max(s.abs());
+                }
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn vd_selection_equals_brute_force_search() {
+    let mut rng = StdRng::seed_from_u64(1);
+    for case in 0..200 {
+        let m = rng.random_range(2..6);
+        let n = rng.random_range(2..25);
+        let values: Vec<Vec<f64>> = (0..m)
+            .map(|_| (0..n).map(|_| rng.random_range(-3.0..3.0)).collect())
+            .collect();
+        for form in [VdForm::Eq9, VdForm::Eq13Printed] {
+            let c = value_difference_select(&values, form, |_, _| false).unwrap();
+            let b = brute(&values, form);
+            assert!(
+                (c.score - b).abs() < 1e-9,
+                "case {case} {form:?}: {} vs brute {b}",
+                c.score
+            );
+            // The reported pair attains the score.
+            let (i, j) = c.members;
+            let s = match form {
+                VdForm::Eq9 => {
+                    (values[i][c.first] - values[j][c.first])
+                        - (values[i][c.second] - values[j][c.second])
+                }
+                VdForm::Eq13Printed => {
+                    (values[i][c.first] - values[j][c.second])
+                        - (values[i][c.second] - values[j][c.first])
+                }
+            };
+            assert!((s.abs() - c.score).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn eq9_and_the_printed_eq13_disagree_where_they_should() {
+    // Two members that agree on every value: no disagreement (Eq. 9 = 0), but the printed
+    // Eq. 13 still rewards the pair with the largest summed margin.
+    let values = vec![vec![0.0, 1.0, 5.0], vec![0.0, 1.0, 5.0]];
+    let eq9 = value_difference_select(&values, VdForm::Eq9, |_, _| false).unwrap();
+    let eq13 = value_difference_select(&values, VdForm::Eq13Printed, |_, _| false).unwrap();
+    assert!(eq9.score.abs() < 1e-12);
+    assert!((eq13.score - 10.0).abs() < 1e-12);
+    // Members that disagree only about item 1: Eq. 9 picks a pair containing item 1.
+    let values = vec![vec![0.0, 4.0, 0.0], vec![0.0, -4.0, 0.0]];
+    let c = value_difference_select(&values, VdForm::Eq9, |_, _| false).unwrap();
+    assert!(c.first == 1 || c.second == 1);
+    assert!((c.score - 8.0).abs() < 1e-12);
+    // Exclusions are honoured: with the best pair excluded the next best is returned.
+    let values = vec![vec![0.0, 3.0, 1.0], vec![0.0, 0.0, 0.0]];
+    let best = value_difference_select(&values, VdForm::Eq9, |_, _| false).unwrap();
+    let next = value_difference_select(&values, VdForm::Eq9, |a, b| {
+        (a, b) == (best.first, best.second)
+    })
+    .unwrap();
+    assert_ne!((next.first, next.second), (best.first, best.second));
+    assert!(next.score <= best.score);
+}
+
+fn dataset(episodes: usize, len: usize, seed: u64) -> OfflineDataset {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut b = DatasetBuilder::new(2, 1, true);
+    for _ in 0..episodes {
+        for t in 0..len {
+            let o = [
+                rng.random_range(-1.0f32..1.0),
+                rng.random_range(-1.0f32..1.0),
+            ];
+            b.push(datasets::Transition {
+                observation: &o,
+                action: &[0.0],
+                next_observation: &o,
+                reward: Some(o[0] - 0.5 * o[1]),
+                terminal: false,
+                timeout: t + 1 == len,
+            })
+            .unwrap();
+        }
+        b.end_episode();
+    }
+    b.finish("opride-test", serde_json::Value::Null).unwrap()
+}
+
+#[test]
+fn opride_never_asks_a_pair_twice_and_uses_the_ensemble() {
+    let ds = dataset(12, 6, 2);
+    let pool: Vec<Segment> = (0..12).map(|e| Segment::new(e, 0, 6)).collect();
+    let cfg = NeuralConfig {
+        net: MlpConfig {
+            hidden: vec![16],
+            ..MlpConfig::default()
+        },
+        members: 3,
+        seed: 3,
+        aggregate: Default::default(),
+        train: TrainConfig {
+            steps: 20,
+            lr: 1e-2,
+            ..TrainConfig::default()
+        },
+    };
+    for config in [
+        OprideConfig::default(),
+        OprideConfig {
+            random_weights: None,
+            ..OprideConfig::default()
+        },
+        OprideConfig {
+            value_difference: None,
+            ..OprideConfig::default()
+        },
+        OprideConfig {
+            random_weights: Some(RandomWeights {
+                scheme: WeightScheme::Rademacher,
+                per_segment: 3,
+                pool_size: 30,
+            }),
+            value_difference: Some(VdForm::Eq13Printed),
+            optimism: None,
+        },
+    ] {
+        let mut model = MlpRewardModel::new(cfg.clone(), 2, 1).unwrap();
+        let mut strategy = OprideStrategy::new(config).unwrap();
+        let mut labels = PreferenceSet::new();
+        let mut pairs: Vec<PreferencePair> = Vec::new();
+        let summary = run_query_loop(
+            &ds,
+            &pool,
+            &mut strategy,
+            &mut ScriptedTeacher::default(),
+            &mut model,
+            &mut labels,
+            &QueryLoopConfig {
+                budget: 12,
+                seed: 4,
+            },
+            |round, _| {
+                pairs.push(round.pair.clone());
+                Ok(())
+            },
+        )
+        .unwrap();
+        assert_eq!(summary.asked, 12, "{}", strategy.name());
+        for (k, p) in pairs.iter().enumerate() {
+            assert!(
+                !crate::already_asked(&pairs[..k], p),
+                "{}: pair {k} repeated",
+                strategy.name()
+            );
+            assert_ne!(p.first, p.second);
+            assert_eq!(
+                p.first.weights.is_some(),
+                config
+                    .random_weights
+                    .is_some_and(|r| !r.scheme.is_unweighted())
+            );
+        }
+        if config.value_difference.is_some() {
+            assert!(strategy.last_choice().is_some());
+        }
+    }
+    assert_eq!(
+        OprideStrategy::new(OprideConfig::default()).unwrap().name(),
+        "opride:PT (OB + VD + RW)"
+    );
+}
+
+#[test]
+fn vd_without_an_ensemble_is_a_clear_error() {
+    let ds = dataset(4, 3, 5);
+    let pool: Vec<Segment> = (0..4).map(|e| Segment::new(e, 0, 3)).collect();
+    let mut model = pref_model::LinearRewardModel::new(Default::default(), 2, 1).unwrap();
+    let e = run_query_loop(
+        &ds,
+        &pool,
+        &mut OprideStrategy::new(OprideConfig::default()).unwrap(),
+        &mut ScriptedTeacher::default(),
+        &mut model,
+        &mut PreferenceSet::new(),
+        &QueryLoopConfig { budget: 1, seed: 0 },
+        |_, _| Ok(()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("needs an ensemble"), "{e}");
+}
+
+/// Fraction of `n` random pairs where the teacher's answer differs from the oracle's.
+fn error_rate(
+    teacher: &mut dyn Teacher,
+    ds: &OfflineDataset,
+    n: usize,
+    seed: u64,
+) -> (f64, f64, f64) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let (mut wrong, mut skipped, mut ties) = (0, 0, 0);
+    for _ in 0..n {
+        let a = rng.random_range(0..ds.num_episodes());
+        let mut b = rng.random_range(0..ds.num_episodes() - 1);
+        if b >= a {
+            b += 1;
+        }
+        let pair = PreferencePair {
+            first: Segment::new(a, 0, 6).into(),
+            second: Segment::new(b, 0, 6).into(),
+        };
+        let truth = ScriptedTeacher::default()
+            .answer(ds, &pair, &mut rng)
+            .unwrap();
+        match teacher.answer(ds, &pair, &mut rng).unwrap() {
+            Answer::Skip => skipped += 1,
+            Answer::Label(PreferenceLabel::Tie) => ties += 1,
+            ans if ans != truth => wrong += 1,
+            _ => {}
+        }
+    }
+    (
+        wrong as f64 / n as f64,
+        skipped as f64 / n as f64,
+        ties as f64 / n as f64,
+    )
+}
+
+#[test]
+fn simulated_teachers_err_as_configured() {
+    let ds = dataset(200, 6, 6);
+    let n = 4000;
+    let (e, s, t) = error_rate(&mut SimulatedTeacher::oracle(), &ds, n, 1);
+    assert_eq!((e, s, t), (0.0, 0.0, 0.0));
+    // Mistake: flips with probability ε (3σ of a binomial with n = 4000 is about 0.02).
+    let (e, _, _) = error_rate(&mut SimulatedTeacher::mistake(0.2), &ds, n, 2);
+    assert!((e - 0.2).abs() < 0.02, "mistake rate {e}");
+    // Stochastic: the expected error is the mean of σ(−β|ΔR|) over pairs.
+    let beta = 1.0;
+    let mut rng = StdRng::seed_from_u64(3);
+    let mut expected = 0.0;
+    for _ in 0..n {
+        let a = rng.random_range(0..200);
+        let b = (a + 1 + rng.random_range(0..199)) % 200;
+        let ra = ds
+            .true_return(&WeightedSegment::from(Segment::new(a, 0, 6)), "t")
+            .unwrap();
+        let rb = ds
+            .true_return(&WeightedSegment::from(Segment::new(b, 0, 6)), "t")
+            .unwrap();
+        expected += pref_model::bradley_terry::sigmoid(-beta * (ra - rb).abs()) / n as f64;
+    }
+    let (e, _, _) = error_rate(&mut SimulatedTeacher::stochastic(beta), &ds, n, 4);
+    assert!(
+        (e - expected).abs() < 0.03,
+        "stochastic error {e}, expected {expected:.3}"
+    );
+    // Skip: refuses exactly the pairs whose returns are both below the threshold.
+    let (_, s, _) = error_rate(&mut SimulatedTeacher::skip(0.0), &ds, n, 5);
+    assert!(s > 0.1 && s < 0.4, "skip rate {s}");
+    // Equal: ties exactly the close pairs and is otherwise right.
+    let (e, _, t) = error_rate(&mut SimulatedTeacher::equal(0.5), &ds, n, 6);
+    assert!(e == 0.0 && t > 0.05, "equal: error {e}, ties {t}");
+    // Myopic: errs only where discounting reverses the order.
+    let (e, _, _) = error_rate(&mut SimulatedTeacher::myopic(0.5), &ds, n, 7);
+    assert!(e > 0.05 && e < 0.5, "myopic error {e}");
+    assert!(SimulatedTeacher::mistake(1.5).validate().is_err());
+    assert_eq!(
+        SimulatedTeacher::mistake(0.1).name(),
+        "simulated:mistake=0.1"
+    );
+}
