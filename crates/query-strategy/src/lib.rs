@@ -9,6 +9,7 @@
 //! - [`run_query_loop`]: select → ask → record → retrain, with budget accounting.
 #![warn(missing_docs)]
 
+pub mod disagreement;
 pub mod error;
 pub mod opride;
 pub mod query_loop;
@@ -17,6 +18,7 @@ pub mod strategy;
 pub mod teacher;
 pub mod weights;
 
+pub use disagreement::{Disagreement, DisagreementStrategy};
 pub use error::{Error, Result};
 pub use opride::{
     value_difference_select, OprideConfig, OprideStrategy, RandomWeights, VdChoice, VdForm,

@@ -307,3 +307,60 @@ fn simulated_teachers_err_as_configured() {
         "simulated:mistake=0.1"
     );
 }
+
+#[test]
+fn disagreement_scores_and_picks_the_contested_pair() {
+    use crate::{Disagreement, DisagreementStrategy};
+    assert!(Disagreement::Variance.score(&[0.5, 0.5, 0.5]).abs() < 1e-15);
+    assert!((Disagreement::Variance.score(&[0.0, 1.0]) - 0.25).abs() < 1e-12);
+    // Information gain: zero when members agree, ln 2 when they are certain and opposite.
+    assert!(Disagreement::InformationGain.score(&[0.9, 0.9]).abs() < 1e-12);
+    assert!((Disagreement::InformationGain.score(&[0.0, 1.0]) - 2f64.ln()).abs() < 1e-6);
+    // In the loop: never repeats, needs an ensemble.
+    let ds = dataset(10, 5, 8);
+    let pool: Vec<Segment> = (0..10).map(|e| Segment::new(e, 0, 5)).collect();
+    let cfg = NeuralConfig {
+        net: MlpConfig {
+            hidden: vec![8],
+            ..MlpConfig::default()
+        },
+        members: 4,
+        seed: 9,
+        aggregate: Default::default(),
+        train: TrainConfig {
+            steps: 10,
+            lr: 1e-2,
+            ..TrainConfig::default()
+        },
+    };
+    for measure in [Disagreement::Variance, Disagreement::InformationGain] {
+        let mut model = MlpRewardModel::new(cfg.clone(), 2, 1).unwrap();
+        let mut pairs = Vec::new();
+        let mut strategy = DisagreementStrategy {
+            measure,
+            candidates: 20,
+            ..DisagreementStrategy::default()
+        };
+        run_query_loop(
+            &ds,
+            &pool,
+            &mut strategy,
+            &mut ScriptedTeacher::default(),
+            &mut model,
+            &mut PreferenceSet::new(),
+            &QueryLoopConfig {
+                budget: 8,
+                seed: 10,
+            },
+            |r, _| {
+                pairs.push(r.pair.clone());
+                Ok(())
+            },
+        )
+        .unwrap();
+        assert_eq!(pairs.len(), 8);
+        for (k, p) in pairs.iter().enumerate() {
+            assert!(!crate::already_asked(&pairs[..k], p));
+        }
+    }
+}
