@@ -37,6 +37,13 @@ pub enum BenchCommand {
     /// Reward-model training steps/s (MLP, PT paper, PT cpu preset), batched vs sequential
     /// ensemble members, relabelling throughput.
     RewardModel(RewardModelBenchArgs),
+    /// One OPRIDE selection round (|D_aug| ≈ 10 000, M PT members at the CPU preset), reward
+    /// inference and selection timed apart.
+    OprideSelection {
+        /// Ensemble members.
+        #[arg(long, default_value_t = 5)]
+        members: usize,
+    },
 }
 
 /// Flags of `pbrl bench reward-model`.
@@ -166,6 +173,11 @@ impl ChainArgs {
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Chain(args) => chain(args),
+        Command::Bench(BenchCommand::OprideSelection { members }) => {
+            anyhow::ensure!(*members >= 1, "--members must be at least 1");
+            println!("{}", crate::bench::opride_selection(*members)?);
+            Ok(())
+        }
         Command::Bench(BenchCommand::RewardModel(a)) => {
             anyhow::ensure!(
                 a.steps >= 1 && a.members >= 1,

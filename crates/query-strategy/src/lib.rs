@@ -21,7 +21,8 @@ pub mod weights;
 pub use disagreement::{Disagreement, DisagreementStrategy};
 pub use error::{Error, Result};
 pub use opride::{
-    value_difference_select, OprideConfig, OprideStrategy, RandomWeights, VdChoice, VdForm,
+    selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
+    VdChoice, VdForm,
 };
 pub use query_loop::{run_query_loop, QueryLoopConfig, QueryLoopSummary, QueryRound};
 pub use simulated::SimulatedTeacher;

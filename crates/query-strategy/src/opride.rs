@@ -116,6 +116,50 @@ pub fn value_difference_select(
     best
 }
 
+/// The selection values `Ṽ_i(x) = Σ_h w_h r̃_i(s_h, a_h)` of every member `i` and pool item
+/// `x`, from the members' per-step rewards of the base segments (`members[i]` laid out
+/// `[bases, steps]`, as [`pref_model::EnsembleRewardModel::member_step_rewards`] returns
+/// them). `rows[x]` is the base-segment row of item `x`; `optimism = Some(k)` adds `kσ` (OB).
+pub fn selection_values(
+    mut members: Vec<Vec<f32>>,
+    steps: usize,
+    rows: &[usize],
+    items: &[(usize, Option<Vec<f32>>)],
+    pool: &[Segment],
+    optimism: Option<f32>,
+) -> Vec<Vec<f64>> {
+    if let Some(k) = optimism {
+        let stats = RewardStats::from_members(&members);
+        for r in &mut members {
+            for (v, s) in r.iter_mut().zip(&stats.std) {
+                *v += k * s;
+            }
+        }
+    }
+    members
+        .iter()
+        .map(|r| {
+            items
+                .iter()
+                .zip(rows)
+                .map(|((b, w), &row)| {
+                    let start = row * steps;
+                    let len = pool[*b].length;
+                    let rewards = &r[start..start + len];
+                    match w {
+                        None => rewards.iter().map(|&v| f64::from(v)).sum(),
+                        Some(w) => rewards
+                            .iter()
+                            .zip(w)
+                            .map(|(&v, &w)| f64::from(v) * f64::from(w))
+                            .sum(),
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// RW: how the augmented pool `D_aug` is built from the base segments.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -207,7 +251,14 @@ impl OprideStrategy {
         self.last
     }
 
-    fn build_pool(&self, pool: &[Segment], rng: &mut StdRng) -> Vec<(usize, Option<Vec<f32>>)> {
+    /// `D_aug` for a pool of base segments: every base segment unweighted without RW; with RW,
+    /// `pool_size / per_segment` base segments sampled without replacement, each with
+    /// `per_segment` fresh weightings. Items are (base-segment index, weights).
+    pub fn augmented_pool(
+        &self,
+        pool: &[Segment],
+        rng: &mut StdRng,
+    ) -> Vec<(usize, Option<Vec<f32>>)> {
         match self.config.random_weights {
             None => (0..pool.len()).map(|b| (b, None)).collect(),
             Some(rw) => {
@@ -272,7 +323,7 @@ impl QueryStrategy for OprideStrategy {
             )));
         }
         if self.augmented.is_none() {
-            self.augmented = Some(self.build_pool(ctx.pool, rng));
+            self.augmented = Some(self.augmented_pool(ctx.pool, rng));
         }
         let aug = self.augmented.as_deref().unwrap_or_default();
         let pool = ctx.pool;
@@ -303,34 +354,12 @@ impl QueryStrategy for OprideStrategy {
         bases.dedup();
         let items: Vec<WeightedSegment> = bases.iter().map(|&b| pool[b].into()).collect();
         let batch = SegmentBatch::gather(ctx.dataset, &items)?;
-        let mut members = ensemble.member_step_rewards(&batch)?;
-        if let Some(k) = self.config.optimism {
-            let stats = RewardStats::from_members(&members);
-            for r in &mut members {
-                for (v, s) in r.iter_mut().zip(&stats.std) {
-                    *v += k * s;
-                }
-            }
-        }
-        let row_of: std::collections::HashMap<usize, usize> =
-            bases.iter().enumerate().map(|(r, &b)| (b, r)).collect();
-        let t = batch.steps;
-        let values: Vec<Vec<f64>> = members
+        let members = ensemble.member_step_rewards(&batch)?;
+        let rows: Vec<usize> = aug
             .iter()
-            .map(|r| {
-                aug.iter()
-                    .map(|(b, w)| {
-                        let row = row_of[b] * t;
-                        let len = pool[*b].length;
-                        (0..len)
-                            .map(|h| {
-                                f64::from(r[row + h]) * w.as_ref().map_or(1.0, |w| f64::from(w[h]))
-                            })
-                            .sum()
-                    })
-                    .collect()
-            })
+            .map(|(b, _)| bases.binary_search(b).unwrap_or(0))
             .collect();
+        let values = selection_values(members, batch.steps, &rows, aug, pool, self.config.optimism);
         let choice = value_difference_select(&values, form, |a, b| {
             let p = pair_of(a, b);
             p.first == p.second || already_asked(ctx.asked, &p)
