@@ -14,6 +14,7 @@
 pub mod batch;
 pub mod dataset;
 pub mod error;
+pub mod journal;
 pub mod preference;
 pub mod segment;
 pub mod testing;
@@ -23,6 +24,7 @@ pub use dataset::{
     DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView, Transition,
 };
 pub use error::{Error, Result};
+pub use journal::LabelJournal;
 pub use preference::{
     LabelRecord, PreferenceLabel, PreferencePair, PreferenceSet, PREFERENCE_SET_FORMAT,
     PREFERENCE_SET_VERSION,

@@ -24,7 +24,9 @@ pub use opride::{
     selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
     VdChoice, VdForm,
 };
-pub use query_loop::{run_query_loop, QueryLoopConfig, QueryLoopSummary, QueryRound};
+pub use query_loop::{
+    run_query_loop, run_query_loop_journaled, QueryLoopConfig, QueryLoopSummary, QueryRound,
+};
 pub use simulated::SimulatedTeacher;
 pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};
 pub use teacher::{Answer, ScriptedTeacher, Teacher};
@@ -32,5 +34,7 @@ pub use weights::WeightScheme;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_journal;
 #[cfg(test)]
 mod tests_opride;

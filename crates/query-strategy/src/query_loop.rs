@@ -5,7 +5,7 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use datasets::{LabelRecord, OfflineDataset, PreferencePair, PreferenceSet, Segment};
+use datasets::{LabelJournal, LabelRecord, OfflineDataset, PreferencePair, PreferenceSet, Segment};
 use pref_model::{FitReport, PreferenceLearner};
 
 use crate::error::{Error, Result};
@@ -55,9 +55,10 @@ pub struct QueryLoopSummary {
     pub exhausted: bool,
 }
 
-/// Runs `config.budget` rounds: the strategy picks a pair from `pool`, the teacher answers,
-/// the label (with its provenance) is appended to `labels`, the model is refitted on all
-/// labels, and `observe` sees the round and the refitted model.
+/// Runs the rounds `labels.len() .. config.budget` (labels already present count as spent
+/// budget, so a resumed session continues where it stopped): the strategy picks a pair from
+/// `pool`, the teacher answers, the label (with its provenance) is appended to `labels`, the
+/// model is refitted on all labels, and `observe` sees the round and the refitted model.
 #[allow(clippy::too_many_arguments)]
 pub fn run_query_loop<M, F>(
     dataset: &OfflineDataset,
@@ -67,13 +68,40 @@ pub fn run_query_loop<M, F>(
     model: &mut M,
     labels: &mut PreferenceSet,
     config: &QueryLoopConfig,
+    observe: F,
+) -> Result<QueryLoopSummary>
+where
+    M: PreferenceLearner,
+    F: FnMut(&QueryRound, &M) -> std::result::Result<(), Box<dyn std::error::Error + Send + Sync>>,
+{
+    run_query_loop_journaled(
+        dataset, pool, strategy, teacher, model, labels, None, config, observe,
+    )
+}
+
+/// [`run_query_loop`] that also appends every answer to a [`LabelJournal`] (synced to disk)
+/// the moment it is given, before the model is refitted. Open the journal with
+/// [`LabelJournal::open`], pass the labels it returns, and an interrupted session resumes
+/// where it stopped. Skipped queries are not journaled.
+#[allow(clippy::too_many_arguments)]
+pub fn run_query_loop_journaled<M, F>(
+    dataset: &OfflineDataset,
+    pool: &[Segment],
+    strategy: &mut dyn QueryStrategy,
+    teacher: &mut dyn Teacher,
+    model: &mut M,
+    labels: &mut PreferenceSet,
+    mut journal: Option<&mut LabelJournal>,
+    config: &QueryLoopConfig,
     mut observe: F,
 ) -> Result<QueryLoopSummary>
 where
     M: PreferenceLearner,
     F: FnMut(&QueryRound, &M) -> std::result::Result<(), Box<dyn std::error::Error + Send + Sync>>,
 {
-    let mut rng = StdRng::seed_from_u64(config.seed);
+    // A resumed session continues with a fresh stream rather than replaying the first one.
+    let start = labels.len() as u64;
+    let mut rng = StdRng::seed_from_u64(config.seed ^ start.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let mut asked: Vec<PreferencePair> = labels.records().iter().map(LabelRecord::pair).collect();
     let (strategy_name, teacher_name) = (strategy.name(), teacher.name());
     let mut summary = QueryLoopSummary {
@@ -81,7 +109,7 @@ where
         labelled: 0,
         exhausted: false,
     };
-    for round in 0..config.budget {
+    for round in labels.len()..config.budget {
         let ctx = QueryContext {
             dataset,
             pool,
@@ -100,7 +128,7 @@ where
         let fit = match answer {
             Answer::Skip => None,
             Answer::Label(label) => {
-                labels.push(LabelRecord {
+                let record = LabelRecord {
                     segment_length: pair.first.len(),
                     first: pair.first.clone(),
                     second: pair.second.clone(),
@@ -110,7 +138,11 @@ where
                     strategy: strategy_name.clone(),
                     round,
                     seed: config.seed,
-                })?;
+                };
+                if let Some(j) = journal.as_deref_mut() {
+                    j.append(&record)?;
+                }
+                labels.push(record)?;
                 summary.labelled += 1;
                 Some(model.fit(dataset, labels)?)
             }
