@@ -11,6 +11,7 @@
 
 pub mod disagreement;
 pub mod error;
+pub mod human;
 pub mod opride;
 pub mod query_loop;
 pub mod simulated;
@@ -20,6 +21,7 @@ pub mod weights;
 
 pub use disagreement::{Disagreement, DisagreementStrategy};
 pub use error::{Error, Result};
+pub use human::HumanTeacher;
 pub use opride::{
     selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
     VdChoice, VdForm,
