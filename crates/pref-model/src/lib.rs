@@ -22,8 +22,8 @@ pub use linear::{
 };
 pub use mlp::{Activation, MlpConfig, MlpNet, MlpRewardModel};
 pub use model::{
-    member_preference_probabilities, preference_probabilities, score_items, EnsembleRewardModel,
-    FitReport, PreferenceLearner, RewardAggregate, RewardModel, RewardStats,
+    member_preference_probabilities, preference_probabilities, score_items, EnsembleLearner,
+    EnsembleRewardModel, FitReport, PreferenceLearner, RewardAggregate, RewardModel, RewardStats,
 };
 pub use neural::{LrSchedule, MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
 pub use relabel::{relabel_rewards, RelabelConfig, RelabelWindow};

@@ -204,3 +204,16 @@ pub fn member_preference_probabilities(
         })
         .collect())
 }
+
+/// An ensemble that can train each member on its own weighting of the labels (OPRL's
+/// per-member initial queries; bootstrap resamples are the special case of counts).
+pub trait EnsembleLearner: PreferenceLearner + EnsembleRewardModel {
+    /// Fits with `weights[k][i]`, the weight of label `i` in member `k`'s loss
+    /// (`M` vectors of `labels.len()` finite non-negative weights).
+    fn fit_members(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+        weights: &[Vec<f32>],
+    ) -> Result<FitReport>;
+}

@@ -16,8 +16,8 @@ use datasets::{OfflineDataset, PreferenceSet, SegmentBatch, WeightedSegment};
 
 use crate::error::{Error, Result};
 use crate::model::{
-    check_batch, EnsembleRewardModel, FitReport, PreferenceLearner, RewardAggregate, RewardModel,
-    RewardStats,
+    check_batch, EnsembleLearner, EnsembleRewardModel, FitReport, PreferenceLearner,
+    RewardAggregate, RewardModel, RewardStats,
 };
 use crate::nn::{default_device, Params};
 
@@ -635,6 +635,53 @@ impl<N: MemberNet> PreferenceLearner for NeuralRewardModel<N> {
     /// bootstrap per member and early stopping on a held-out split, tracing events with loss
     /// and accuracy. Starts from the current weights.
     fn fit(&mut self, dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<FitReport> {
+        self.fit_weighted(dataset, labels, None)
+    }
+}
+
+impl<N: MemberNet> EnsembleLearner for NeuralRewardModel<N> {
+    fn fit_members(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+        weights: &[Vec<f32>],
+    ) -> Result<FitReport> {
+        let (m, n) = (self.config.members, labels.len());
+        if weights.len() != m || weights.iter().any(|w| w.len() != n) {
+            return Err(Error::Shape {
+                what: "member label weights",
+                expected: format!("[{m} members][{n} labels]"),
+                found: format!(
+                    "[{}][{:?}]",
+                    weights.len(),
+                    weights.iter().map(Vec::len).collect::<Vec<_>>()
+                ),
+            });
+        }
+        if weights
+            .iter()
+            .flatten()
+            .any(|w| !(w.is_finite() && *w >= 0.0))
+        {
+            return Err(Error::Config {
+                config: N::KIND,
+                field: "member label weights",
+                problem: "must be finite and >= 0".into(),
+            });
+        }
+        self.fit_weighted(dataset, labels, Some(weights))
+    }
+}
+
+impl<N: MemberNet> NeuralRewardModel<N> {
+    /// The one training loop; `explicit[k][i]` (when given) weighs label `i` in member `k`'s
+    /// loss instead of the bootstrap or uniform weights.
+    fn fit_weighted(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+        explicit: Option<&[Vec<f32>]>,
+    ) -> Result<FitReport> {
         let n = labels.len();
         if n == 0 {
             return Ok(FitReport {
@@ -659,7 +706,15 @@ impl<N: MemberNet> PreferenceLearner for NeuralRewardModel<N> {
         for &i in &held {
             held_set.push(labels.records()[i].clone())?;
         }
-        let weights = self.label_weights(train.len());
+        let weights = match explicit {
+            Some(w) => LabelWeights {
+                counts: w
+                    .iter()
+                    .map(|wk| train.iter().map(|&i| wk[i]).collect())
+                    .collect(),
+            },
+            None => self.label_weights(train.len()),
+        };
         let mut opt = AdamW::new(
             self.params.vars(),
             ParamsAdamW {

@@ -13,6 +13,7 @@ pub mod disagreement;
 pub mod error;
 pub mod human;
 pub mod opride;
+pub mod oprl;
 pub mod query_loop;
 pub mod simulated;
 pub mod strategy;
@@ -26,6 +27,7 @@ pub use opride::{
     selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
     VdChoice, VdForm,
 };
+pub use oprl::{run_oprl, OprlSchedule};
 pub use query_loop::{
     run_query_loop, run_query_loop_journaled, QueryLoopConfig, QueryLoopSummary, QueryRound,
 };

@@ -128,17 +128,15 @@ where
         let fit = match answer {
             Answer::Skip => None,
             Answer::Label(label) => {
-                let record = LabelRecord {
-                    segment_length: pair.first.len(),
-                    first: pair.first.clone(),
-                    second: pair.second.clone(),
+                let record = make_record(
+                    dataset,
+                    &pair,
                     label,
-                    dataset_hash: dataset.hash().to_string(),
-                    teacher: teacher_name.clone(),
-                    strategy: strategy_name.clone(),
+                    &teacher_name,
+                    &strategy_name,
                     round,
-                    seed: config.seed,
-                };
+                    config.seed,
+                );
                 if let Some(j) = journal.as_deref_mut() {
                     j.append(&record)?;
                 }
@@ -162,4 +160,27 @@ where
         observe(&event, model).map_err(Error::Observer)?;
     }
     Ok(summary)
+}
+
+/// The label record of one answered query, with its provenance.
+pub(crate) fn make_record(
+    dataset: &OfflineDataset,
+    pair: &PreferencePair,
+    label: datasets::PreferenceLabel,
+    teacher: &str,
+    strategy: &str,
+    round: usize,
+    seed: u64,
+) -> LabelRecord {
+    LabelRecord {
+        segment_length: pair.first.len(),
+        first: pair.first.clone(),
+        second: pair.second.clone(),
+        label,
+        dataset_hash: dataset.hash().to_string(),
+        teacher: teacher.to_string(),
+        strategy: strategy.to_string(),
+        round,
+        seed,
+    }
 }

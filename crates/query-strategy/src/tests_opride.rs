@@ -364,3 +364,106 @@ fn disagreement_scores_and_picks_the_contested_pair() {
         }
     }
 }
+
+#[test]
+fn oprl_spends_exactly_seven_plus_three_queries() {
+    use crate::{run_oprl, OprlSchedule};
+    let ds = dataset(20, 5, 11);
+    let pool: Vec<Segment> = (0..20).map(|e| Segment::new(e, 0, 5)).collect();
+    let cfg = NeuralConfig {
+        net: MlpConfig {
+            hidden: vec![8],
+            ..MlpConfig::default()
+        },
+        members: 7,
+        seed: 12,
+        aggregate: Default::default(),
+        train: TrainConfig {
+            steps: 5,
+            lr: 1e-2,
+            ..TrainConfig::default()
+        },
+    };
+    let mut model = MlpRewardModel::new(cfg, 2, 1).unwrap();
+    let mut labels = PreferenceSet::new();
+    let schedule = OprlSchedule {
+        disagreement: crate::DisagreementStrategy {
+            candidates: 30,
+            ..Default::default()
+        },
+        ..OprlSchedule::default()
+    };
+    assert_eq!(schedule.budget(7), 10);
+    let s = run_oprl(
+        &ds,
+        &pool,
+        &mut model,
+        &mut ScriptedTeacher::default(),
+        &mut labels,
+        &schedule,
+    )
+    .unwrap();
+    assert_eq!((s.asked, s.labelled, s.exhausted), (10, 10, false));
+    let strategies: Vec<&str> = labels
+        .records()
+        .iter()
+        .map(|r| r.strategy.as_str())
+        .collect();
+    assert_eq!(strategies[..7], ["oprl:initial"; 7]);
+    assert_eq!(strategies[7..], ["disagreement:variance"; 3]);
+    let pairs: Vec<PreferencePair> = labels.records().iter().map(|r| r.pair()).collect();
+    for (k, p) in pairs.iter().enumerate() {
+        assert!(!crate::already_asked(&pairs[..k], p));
+    }
+    // Member-specific weights reach the members: with only member 0's label, member 0 moves
+    // and the others keep their initial weights.
+    let mut fresh = MlpRewardModel::new(
+        NeuralConfig {
+            net: MlpConfig {
+                hidden: vec![4],
+                ..MlpConfig::default()
+            },
+            members: 2,
+            seed: 13,
+            aggregate: Default::default(),
+            train: TrainConfig {
+                steps: 3,
+                ..TrainConfig::default()
+            },
+        },
+        2,
+        1,
+    )
+    .unwrap();
+    let before: Vec<f32> = fresh.params().named()[0]
+        .1
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let one = {
+        let mut s = PreferenceSet::new();
+        s.push(labels.records()[0].clone()).unwrap();
+        s
+    };
+    pref_model::EnsembleLearner::fit_members(&mut fresh, &ds, &one, &[vec![1.0], vec![0.0]])
+        .unwrap();
+    let after: Vec<f32> = fresh.params().named()[0]
+        .1
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let half = before.len() / 2;
+    assert_ne!(before[..half], after[..half], "member 0 trained");
+    // Member 1 had zero weight; only AdamW's weight decay touches it.
+    let drift = before[half..]
+        .iter()
+        .zip(&after[half..])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(drift < 1e-6, "member 1 moved by {drift}");
+    assert!(pref_model::EnsembleLearner::fit_members(&mut fresh, &ds, &one, &[vec![1.0]]).is_err());
+}
