@@ -99,14 +99,7 @@ fn seconds_per_step<N: MemberNet>(
     labels: &PreferenceSet,
     steps: usize,
 ) -> anyhow::Result<f64> {
-    let cfg = |steps| NeuralConfig {
-        net: net.clone(),
-        members,
-        seed: 0,
-        aggregate: Default::default(),
-        train: train(steps, labels.len()),
-    };
-    let mut model = NeuralRewardModel::<N>::new(cfg(1), OBS, ACT)?;
+    let mut model = bench_model::<N>(net.clone(), members, train(1, labels.len()))?;
     model.fit(ds, labels)?;
     *model.train_config_mut() = train(steps, labels.len());
     let t = Instant::now();
@@ -141,19 +134,25 @@ fn pt_cpu_step(m: usize, ds: &OfflineDataset, l: &PreferenceSet, s: usize) -> an
     seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
 }
 
+/// A Meta-World-sized model of `members` members, seed 0.
+fn bench_model<N: MemberNet>(
+    net: N::Config,
+    members: usize,
+    train: TrainConfig,
+) -> anyhow::Result<NeuralRewardModel<N>> {
+    let config = NeuralConfig {
+        net,
+        members,
+        seed: 0,
+        aggregate: Default::default(),
+        train,
+    };
+    Ok(NeuralRewardModel::<N>::new(config, OBS, ACT)?)
+}
+
 /// Transitions relabelled per second (blocks of 100 steps).
 fn relabel_speed<N: MemberNet>(net: N::Config, ds: &OfflineDataset) -> anyhow::Result<f64> {
-    let model = NeuralRewardModel::<N>::new(
-        NeuralConfig {
-            net,
-            members: 1,
-            seed: 0,
-            aggregate: Default::default(),
-            train: TrainConfig::default(),
-        },
-        OBS,
-        ACT,
-    )?;
+    let model = bench_model::<N>(net, 1, TrainConfig::default())?;
     let cfg = RelabelConfig {
         window: RelabelWindow::Blocks { length: 100 },
         chunk: 64,
@@ -283,20 +282,11 @@ pub fn opride_selection(members: usize) -> anyhow::Result<String> {
     let pool = ds.windows(50, 20);
     let strategy = OprideStrategy::new(OprideConfig::default())?;
     let aug = strategy.augmented_pool(&pool, &mut StdRng::seed_from_u64(3));
-    let model = NeuralRewardModel::<TransformerNet>::new(
-        NeuralConfig {
-            net: TransformerConfig {
-                max_episode_steps: EPISODE,
-                ..TransformerConfig::cpu()
-            },
-            members,
-            seed: 0,
-            aggregate: Default::default(),
-            train: TrainConfig::default(),
-        },
-        OBS,
-        ACT,
-    )?;
+    let net = TransformerConfig {
+        max_episode_steps: EPISODE,
+        ..TransformerConfig::cpu()
+    };
+    let model = bench_model::<TransformerNet>(net, members, TrainConfig::default())?;
     let mut bases: Vec<usize> = aug.iter().map(|x| x.0).collect();
     bases.sort_unstable();
     bases.dedup();

@@ -66,108 +66,43 @@ pub fn run_oprl<M: EnsembleLearner>(
         ));
     }
     let members = model.members();
-    let mut rng = StdRng::seed_from_u64(schedule.seed);
-    // owner[i] = Some(k): label i trains member k only; None: every member.
-    let mut owner: Vec<Option<usize>> = Vec::new();
-    let mut asked: Vec<PreferencePair> = Vec::new();
-    let mut summary = QueryLoopSummary {
-        asked: 0,
-        labelled: 0,
-        exhausted: false,
-    };
-    let teacher_name = teacher.name();
-    let mut ask = |pair: PreferencePair,
-                   strategy: &str,
-                   who: Option<usize>,
-                   labels: &mut PreferenceSet,
-                   owner: &mut Vec<Option<usize>>,
-                   asked: &mut Vec<PreferencePair>,
-                   summary: &mut QueryLoopSummary,
-                   rng: &mut StdRng|
-     -> Result<()> {
-        let answer = teacher.answer(dataset, &pair, rng)?;
-        summary.asked += 1;
-        if let Answer::Label(label) = answer {
-            let round = summary.asked - 1;
-            labels.push(make_record(
-                dataset,
-                &pair,
-                label,
-                &teacher_name,
-                strategy,
-                round,
-                schedule.seed,
-            ))?;
-            owner.push(who);
-            summary.labelled += 1;
-        }
-        asked.push(pair);
-        Ok(())
-    };
-    let weights = |owner: &[Option<usize>]| -> Vec<Vec<f32>> {
-        (0..members)
-            .map(|k| {
-                owner
-                    .iter()
-                    .map(|o| if o.is_none_or(|o| o == k) { 1.0 } else { 0.0 })
-                    .collect()
-            })
-            .collect()
+    let mut run = Run {
+        rng: StdRng::seed_from_u64(schedule.seed),
+        owner: Vec::new(),
+        asked: Vec::new(),
+        summary: QueryLoopSummary {
+            asked: 0,
+            labelled: 0,
+            exhausted: false,
+        },
+        teacher_name: teacher.name(),
+        seed: schedule.seed,
     };
     let mut uniform = UniformStrategy::unweighted();
     for k in 0..members {
         for _ in 0..schedule.initial_per_member {
-            let ctx = QueryContext {
-                dataset,
-                pool,
-                labels,
-                asked: &asked,
-                model: None,
-            };
-            let Some(pair) = uniform.select(&ctx, &mut rng)? else {
-                summary.exhausted = true;
-                return Ok(summary);
-            };
-            ask(
-                pair,
-                "oprl:initial",
-                Some(k),
-                labels,
-                &mut owner,
-                &mut asked,
-                &mut summary,
-                &mut rng,
-            )?;
+            if !run.query(dataset, pool, &mut uniform, None, teacher, labels, Some(k))? {
+                return Ok(run.summary);
+            }
         }
     }
-    model.fit_members(dataset, labels, &weights(&owner))?;
+    model.fit_members(dataset, labels, &run.weights(members))?;
     let mut active = schedule.disagreement;
-    let name = active.name();
     for round in 0..schedule.active_rounds {
         for _ in 0..schedule.per_round {
-            let ctx = QueryContext {
+            if !run.query(
                 dataset,
                 pool,
+                &mut active,
+                Some(&*model),
+                teacher,
                 labels,
-                asked: &asked,
-                model: Some(&*model),
-            };
-            let Some(pair) = active.select(&ctx, &mut rng)? else {
-                summary.exhausted = true;
-                return Ok(summary);
-            };
-            ask(
-                pair,
-                &name,
                 None,
-                labels,
-                &mut owner,
-                &mut asked,
-                &mut summary,
-                &mut rng,
-            )?;
+            )? {
+                return Ok(run.summary);
+            }
         }
-        let fit = model.fit_members(dataset, labels, &weights(&owner))?;
+        let fit = model.fit_members(dataset, labels, &run.weights(members))?;
         tracing::info!(
             round,
             labels = labels.len(),
@@ -175,5 +110,79 @@ pub fn run_oprl<M: EnsembleLearner>(
             "OPRL active round"
         );
     }
-    Ok(summary)
+    Ok(run.summary)
+}
+
+/// The schedule's state between queries.
+struct Run {
+    rng: StdRng,
+    /// `owner[i] = Some(k)`: label `i` trains member `k` only; `None`: every member.
+    owner: Vec<Option<usize>>,
+    asked: Vec<PreferencePair>,
+    summary: QueryLoopSummary,
+    teacher_name: String,
+    seed: u64,
+}
+
+impl Run {
+    /// One query chosen by `strategy`, answered and recorded for member `who` (or all);
+    /// false when the strategy has no new pair.
+    #[allow(clippy::too_many_arguments)]
+    fn query(
+        &mut self,
+        dataset: &OfflineDataset,
+        pool: &[Segment],
+        strategy: &mut dyn QueryStrategy,
+        model: Option<&dyn pref_model::RewardModel>,
+        teacher: &mut dyn Teacher,
+        labels: &mut PreferenceSet,
+        who: Option<usize>,
+    ) -> Result<bool> {
+        let ctx = QueryContext {
+            dataset,
+            pool,
+            labels,
+            asked: &self.asked,
+            model,
+        };
+        let Some(pair) = strategy.select(&ctx, &mut self.rng)? else {
+            self.summary.exhausted = true;
+            return Ok(false);
+        };
+        let answer = teacher.answer(dataset, &pair, &mut self.rng)?;
+        self.summary.asked += 1;
+        if let Answer::Label(label) = answer {
+            let name = if who.is_some() {
+                "oprl:initial".to_string()
+            } else {
+                strategy.name()
+            };
+            let round = self.summary.asked - 1;
+            labels.push(make_record(
+                dataset,
+                &pair,
+                label,
+                &self.teacher_name,
+                &name,
+                round,
+                self.seed,
+            ))?;
+            self.owner.push(who);
+            self.summary.labelled += 1;
+        }
+        self.asked.push(pair);
+        Ok(true)
+    }
+
+    /// `weights[k][i]`: 1 when label `i` trains member `k`.
+    fn weights(&self, members: usize) -> Vec<Vec<f32>> {
+        (0..members)
+            .map(|k| {
+                self.owner
+                    .iter()
+                    .map(|o| if o.is_none_or(|o| o == k) { 1.0 } else { 0.0 })
+                    .collect()
+            })
+            .collect()
+    }
 }
