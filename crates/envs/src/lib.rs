@@ -7,7 +7,9 @@
 
 pub mod chain;
 pub mod error;
+pub mod policy;
 pub mod tabular;
 
 pub use chain::{ChainConfig, ChainMdp};
 pub use error::{Error, Result};
+pub use policy::Policy;

@@ -1,12 +1,24 @@
 //! # offline-rl
 //!
-//! Offline RL for pbrl. So far: relabelling an [`datasets::OfflineDataset`] with learned
-//! rewards and the reward-normalisation schemes applied before policy learning
-//! ([`RewardNormalization`]); IQL and PEVI build on them.
+//! Offline RL for pbrl: the [`OfflineAlgorithm`] / [`Policy`] vocabulary and the one
+//! training loop ([`train`]); IQL ([`Iql`]) with `K` agents on stacked weights and
+//! checkpoints that resume bit-identically; relabelling a dataset with learned rewards and
+//! the reward normalisation schemes ([`RewardNormalization`]); PEVI and pessimistic policy
+//! evaluation for linear MDPs ([`pevi`]).
 #![warn(missing_docs)]
 
+pub mod algorithm;
+pub mod checkpoint;
 pub mod error;
+pub mod iql;
 pub mod relabel;
 
+#[cfg(test)]
+mod tests_iql;
+
+pub use algorithm::{
+    train, NoHooks, OfflineAlgorithm, Policy, TrainHooks, TrainLoopConfig, TrainSummary,
+};
 pub use error::{Error, Result};
+pub use iql::{ActorSchedule, Iql, IqlConfig, IqlData, IqlLosses, IqlPolicy, RewardSource};
 pub use relabel::{relabel, ReturnRangeParams, RewardNormalization};

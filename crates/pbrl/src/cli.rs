@@ -44,6 +44,16 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         members: usize,
     },
+    /// IQL updates/s at the Meta-World sizes: K = 1, K batched agents vs K sequential runs,
+    /// one agent per core, FLOP rate vs the machine's sgemm, and the PyTorch reference.
+    Iql {
+        /// Timed updates of the K = 1 run.
+        #[arg(long, default_value_t = 300)]
+        steps: usize,
+        /// Agents of the batched run.
+        #[arg(long, default_value_t = 5)]
+        agents: usize,
+    },
 }
 
 /// Flags of `pbrl bench reward-model`.
@@ -176,6 +186,14 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Bench(BenchCommand::OprideSelection { members }) => {
             anyhow::ensure!(*members >= 1, "--members must be at least 1");
             println!("{}", crate::bench::opride_selection(*members)?);
+            Ok(())
+        }
+        Command::Bench(BenchCommand::Iql { steps, agents }) => {
+            anyhow::ensure!(
+                *steps >= 1 && *agents >= 1,
+                "--steps and --agents must be at least 1"
+            );
+            println!("{}", crate::bench::iql(*steps, *agents)?);
             Ok(())
         }
         Command::Bench(BenchCommand::RewardModel(a)) => {

@@ -1,0 +1,37 @@
+//! # nn-kernels
+//!
+//! Fast CPU building blocks shared by pbrl's learners. Small networks (2×256 MLPs at batch
+//! 256) are dominated by per-op overhead in a general tensor library: every op allocates a
+//! fresh buffer and autograd records a graph. Here the forward and backward passes of a
+//! ReLU MLP are written out once, run on the `gemm` crate's kernels (AVX-512 where the CPU
+//! has it) and reuse buffers across steps, and *M* independent networks ("members": IQL
+//! agents, twin critics, ensemble members) are stacked in one flat parameter vector so that
+//! one call trains them all.
+//!
+//! ```
+//! use nn_kernels::{Adam, AdamConfig, MlpShape, StackedMlp, MlpWorkspace, SplitMix64};
+//!
+//! let shape = MlpShape::new(3, &[16, 16], 1);
+//! let mut rng = SplitMix64::new(7);
+//! let mut net = StackedMlp::new(shape, 2, 1, &mut rng);   // 2 members, own inputs
+//! let mut ws = MlpWorkspace::new(&net, 4);                 // batch 4
+//! let x = vec![0.5_f32; 2 * 4 * 3];
+//! net.forward(&x, &mut ws);
+//! let d_out = vec![1.0_f32; 2 * 4];
+//! let mut grads = vec![0.0; net.params().len()];
+//! net.backward(&x, &mut ws, &d_out, &mut grads);
+//! let mut adam = Adam::new(AdamConfig::default(), net.params().len());
+//! adam.step(net.params_mut(), &grads, 1e-3);
+//! assert_eq!(ws.output(&net).len(), 2 * 4);
+//! ```
+#![warn(missing_docs)]
+
+pub mod adam;
+pub mod linalg;
+pub mod mlp;
+pub mod rng;
+
+pub use adam::{Adam, AdamConfig, AdamState};
+pub use linalg::{matmul, measure_sgemm_gflops, Transpose};
+pub use mlp::{MlpShape, MlpWorkspace, StackedMlp};
+pub use rng::SplitMix64;
