@@ -11,6 +11,7 @@ pub mod algorithm;
 pub mod checkpoint;
 pub mod error;
 pub mod iql;
+pub mod pevi;
 pub mod relabel;
 
 #[cfg(test)]
@@ -21,4 +22,7 @@ pub use algorithm::{
 };
 pub use error::{Error, Result};
 pub use iql::{ActorSchedule, Iql, IqlConfig, IqlData, IqlLosses, IqlPolicy, RewardSource};
+pub use pevi::{
+    ChainFeatures, LinearFeatures, LinearTransition, PeviConfig, PeviData, PeviSolution, Truncation,
+};
 pub use relabel::{relabel, ReturnRangeParams, RewardNormalization};
