@@ -4,7 +4,8 @@
 use criterion::{criterion_group, criterion_main};
 
 mod chain;
+mod iql;
 mod reward_model;
 
-criterion_group!(benches, chain::bench, reward_model::bench);
+criterion_group!(benches, chain::bench, iql::bench, reward_model::bench);
 criterion_main!(benches);

@@ -128,6 +128,34 @@ impl MlpWorkspace {
     }
 }
 
+/// Contiguous member ranges, one per thread (at most `members` of them).
+fn member_ranges(members: usize, threads: usize) -> Vec<(usize, usize)> {
+    let t = threads.clamp(1, members.max(1));
+    (0..t)
+        .map(|i| (i * members / t, (i + 1) * members / t))
+        .collect()
+}
+
+/// Splits per-layer buffers `[members, batch, width]` into per-range chunks:
+/// `result[range][layer]`.
+fn split_layers<'a>(
+    buffers: &'a mut [Vec<f32>],
+    widths: &[usize],
+    b: usize,
+    ranges: &[(usize, usize)],
+) -> Vec<Vec<&'a mut [f32]>> {
+    let mut out: Vec<Vec<&'a mut [f32]>> = ranges.iter().map(|_| Vec::new()).collect();
+    for (buf, &w) in buffers.iter_mut().zip(widths) {
+        let mut rest: &'a mut [f32] = buf.as_mut_slice();
+        for (slot, &(lo, hi)) in out.iter_mut().zip(ranges) {
+            let (head, tail) = rest.split_at_mut((hi - lo) * b * w);
+            slot.push(head);
+            rest = tail;
+        }
+    }
+    out
+}
+
 fn layer_offsets(widths: &[usize]) -> (Vec<(usize, usize)>, usize) {
     let mut offsets = Vec::with_capacity(widths.len() - 1);
     let mut at = 0;
@@ -264,11 +292,18 @@ impl StackedMlp {
     }
 
     /// Forward pass of every member; outputs land in `ws` (see [`MlpWorkspace::output`]).
+    /// With `threads > 1` the members are split across that many scoped threads; each
+    /// member's arithmetic is the same either way, so results do not depend on it.
     ///
     /// # Panics
     /// When `x` does not hold [`StackedMlp::input_len`] values or `ws` was made for another
     /// network.
     pub fn forward(&self, x: &[f32], ws: &mut MlpWorkspace) {
+        self.forward_threads(x, ws, 1);
+    }
+
+    /// [`StackedMlp::forward`] on up to `threads` threads.
+    pub fn forward_threads(&self, x: &[f32], ws: &mut MlpWorkspace, threads: usize) {
         let b = ws.batch;
         assert_eq!(
             x.len(),
@@ -280,19 +315,39 @@ impl StackedMlp {
             self.widths.len() - 1,
             "workspace of another network"
         );
+        let ranges = member_ranges(self.members, threads);
+        let mut acts = split_layers(&mut ws.acts, &self.widths[1..], b, &ranges);
+        if ranges.len() == 1 {
+            self.forward_range(x, b, ranges[0].0, &mut acts[0]);
+            return;
+        }
+        // rayon's pool threads persist, so gemm's per-thread packing buffers are reused
+        // (fresh threads per call spent more on page faults than they saved).
+        rayon::scope(|scope| {
+            for (range, chunk) in ranges.iter().zip(acts.iter_mut()) {
+                scope.spawn(move |_| self.forward_range(x, b, range.0, chunk));
+            }
+        });
+    }
+
+    /// Forward of the members whose buffers are `acts` (one slice per layer), starting at
+    /// member `first`.
+    fn forward_range(&self, x: &[f32], b: usize, first: usize, acts: &mut [&mut [f32]]) {
         let layers = self.widths.len() - 1;
         let in_block = b * self.shape.input;
-        for k in 0..self.members {
+        let count = acts[0].len() / (b * self.widths[1]);
+        for local in 0..count {
+            let k = first + local;
             let input = &x[(k / self.input_group) * in_block..][..in_block];
             let p = self.member_params(k);
             for l in 0..layers {
                 let (w_in, w_out) = (self.widths[l], self.widths[l + 1]);
-                let (before, after) = ws.acts.split_at_mut(l);
-                let z = &mut after[0][k * b * w_out..(k + 1) * b * w_out];
+                let (before, after) = acts.split_at_mut(l);
+                let z = &mut after[0][local * b * w_out..(local + 1) * b * w_out];
                 let prev: &[f32] = if l == 0 {
                     input
                 } else {
-                    &before[l - 1][k * b * w_in..(k + 1) * b * w_in]
+                    &before[l - 1][local * b * w_in..(local + 1) * b * w_in]
                 };
                 let (wo, bo) = self.offsets[l];
                 let bias = &p[bo..bo + w_out];
@@ -326,6 +381,18 @@ impl StackedMlp {
     /// # Panics
     /// On slice lengths that do not match the network and workspace.
     pub fn backward(&self, x: &[f32], ws: &mut MlpWorkspace, d_out: &[f32], grads: &mut [f32]) {
+        self.backward_threads(x, ws, d_out, grads, 1);
+    }
+
+    /// [`StackedMlp::backward`] on up to `threads` threads.
+    pub fn backward_threads(
+        &self,
+        x: &[f32],
+        ws: &mut MlpWorkspace,
+        d_out: &[f32],
+        grads: &mut [f32],
+        threads: usize,
+    ) {
         let b = ws.batch;
         assert_eq!(
             x.len(),
@@ -338,25 +405,67 @@ impl StackedMlp {
             "output gradient length"
         );
         assert_eq!(grads.len(), self.params.len(), "one gradient per parameter");
+        let ranges = member_ranges(self.members, threads);
+        let layers = self.widths.len() - 1;
+        let mut dzs = split_layers(&mut ws.grads, &self.widths[1..layers], b, &ranges);
+        let acts = &ws.acts;
+        let mut grad_chunks: Vec<&mut [f32]> = Vec::with_capacity(ranges.len());
+        let mut rest = grads;
+        for &(lo, hi) in &ranges {
+            let (head, tail) = rest.split_at_mut((hi - lo) * self.per_member);
+            grad_chunks.push(head);
+            rest = tail;
+        }
+        if ranges.len() == 1 {
+            self.backward_range(
+                x,
+                b,
+                ranges[0],
+                acts,
+                &mut dzs[0],
+                d_out,
+                grad_chunks.pop().unwrap_or_default(),
+            );
+            return;
+        }
+        rayon::scope(|scope| {
+            for ((range, dz), g) in ranges.iter().zip(dzs.iter_mut()).zip(grad_chunks) {
+                scope.spawn(move |_| self.backward_range(x, b, *range, acts, dz, d_out, g));
+            }
+        });
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_range(
+        &self,
+        x: &[f32],
+        b: usize,
+        (first, end): (usize, usize),
+        acts: &[Vec<f32>],
+        dzs: &mut [&mut [f32]],
+        d_out: &[f32],
+        grads: &mut [f32],
+    ) {
         let layers = self.widths.len() - 1;
         let in_block = b * self.shape.input;
-        for k in 0..self.members {
+        for k in first..end {
+            let local = k - first;
             let input = &x[(k / self.input_group) * in_block..][..in_block];
             let p = self.member_params(k);
-            let g = &mut grads[k * self.per_member..(k + 1) * self.per_member];
+            let g = &mut grads[local * self.per_member..(local + 1) * self.per_member];
             for l in (0..layers).rev() {
                 let (w_in, w_out) = (self.widths[l], self.widths[l + 1]);
                 let (wo, bo) = self.offsets[l];
-                let (lower, upper) = ws.grads.split_at_mut(l);
+                let (lower, upper) = dzs.split_at_mut(l);
                 let dz: &[f32] = if l + 1 == layers {
                     &d_out[k * b * w_out..(k + 1) * b * w_out]
                 } else {
-                    &upper[0][k * b * w_out..(k + 1) * b * w_out]
+                    &upper[0][local * b * w_out..(local + 1) * b * w_out]
                 };
                 let prev: &[f32] = if l == 0 {
                     input
                 } else {
-                    &ws.acts[l - 1][k * b * w_in..(k + 1) * b * w_in]
+                    &acts[l - 1][k * b * w_in..(k + 1) * b * w_in]
                 };
                 let (gw, gb) = g[wo..bo + w_out].split_at_mut(bo - wo);
                 matmul(
@@ -377,7 +486,7 @@ impl StackedMlp {
                     }
                 }
                 if l > 0 {
-                    let da = &mut lower[l - 1][k * b * w_in..(k + 1) * b * w_in];
+                    let da = &mut lower[l - 1][local * b * w_in..(local + 1) * b * w_in];
                     matmul(
                         da,
                         dz,
@@ -487,6 +596,28 @@ mod tests {
                 &ws.output(&net)[k * batch * 3..(k + 1) * batch * 3],
                 alone.as_slice()
             );
+        }
+    }
+
+    #[test]
+    fn threads_do_not_change_results() {
+        let shape = MlpShape::new(4, &[8, 8], 2);
+        let mut rng = SplitMix64::new(5);
+        let net = StackedMlp::new(shape, 6, 2, &mut rng);
+        let batch = 7;
+        let x: Vec<f32> = (0..net.input_len(batch)).map(|_| rng.normal()).collect();
+        let d_out: Vec<f32> = (0..6 * batch * 2).map(|_| rng.normal()).collect();
+        let run = |threads: usize| {
+            let mut ws = MlpWorkspace::new(&net, batch);
+            net.forward_threads(&x, &mut ws, threads);
+            let out = ws.output(&net).to_vec();
+            let mut g = vec![0.0; net.params().len()];
+            net.backward_threads(&x, &mut ws, &d_out, &mut g, threads);
+            (out, g)
+        };
+        let one = run(1);
+        for t in [2, 3, 4, 16] {
+            assert_eq!(run(t), one, "{t} threads");
         }
     }
 

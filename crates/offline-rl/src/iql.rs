@@ -433,6 +433,7 @@ pub struct Iql {
     opt_log_std: Adam,
     rngs: Vec<SplitMix64>,
     step: u64,
+    threads: usize,
     buf: Buffers,
 }
 
@@ -511,11 +512,19 @@ impl Iql {
             log_std: vec![0.0; k * ad],
             rngs,
             step: 0,
+            threads: 1,
             buf,
             config,
             data,
             agent_seeds,
         })
+    }
+
+    /// Spreads the agents' networks over `threads` threads (default 1). Results are the
+    /// same for any thread count; one thread per learner is fastest for a single agent on
+    /// this project's 2-core machines, two pay off for `K ≥ 2` batched agents.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
     }
 
     /// The configuration.
@@ -643,15 +652,18 @@ impl OfflineAlgorithm for Iql {
         let buf = &mut self.buf;
 
         // Targets from the networks as they are before this step.
-        self.q_target.forward(&buf.obs_act, &mut buf.ws_q_target);
+        self.q_target
+            .forward_threads(&buf.obs_act, &mut buf.ws_q_target, self.threads);
         let tq = buf.ws_q_target.output(&self.q_target);
         for (i, t) in buf.target_q.iter_mut().enumerate() {
             let (agent, r) = (i / b, i % b);
             *t = tq[2 * agent * b + r].min(tq[(2 * agent + 1) * b + r]);
         }
-        self.v.forward(&buf.next_obs, &mut buf.ws_v_next);
+        self.v
+            .forward_threads(&buf.next_obs, &mut buf.ws_v_next, self.threads);
         buf.next_v.copy_from_slice(buf.ws_v_next.output(&self.v));
-        self.v.forward(&buf.obs, &mut buf.ws_v);
+        self.v
+            .forward_threads(&buf.obs, &mut buf.ws_v, self.threads);
 
         // Value (expectile) loss and the advantage weights.
         let mut losses = IqlLosses {
@@ -676,7 +688,8 @@ impl OfflineAlgorithm for Iql {
             .backward(&buf.obs, &mut buf.ws_v, &buf.d_v, &mut buf.g_v);
 
         // Actor: advantage-weighted log-likelihood of the dataset actions.
-        self.actor.forward(&buf.obs, &mut buf.ws_actor);
+        self.actor
+            .forward_threads(&buf.obs, &mut buf.ws_actor, self.threads);
         {
             let pre = buf.ws_actor.output(&self.actor);
             buf.d_log_std.fill(0.0);
@@ -705,7 +718,8 @@ impl OfflineAlgorithm for Iql {
             .backward(&buf.obs, &mut buf.ws_actor, &buf.d_actor, &mut buf.g_actor);
 
         // Critic: regression of both critics onto r + γ·(1 − d)·V(s′).
-        self.q.forward(&buf.obs_act, &mut buf.ws_q);
+        self.q
+            .forward_threads(&buf.obs_act, &mut buf.ws_q, self.threads);
         {
             let q = buf.ws_q.output(&self.q);
             for agent in 0..k {

@@ -356,9 +356,15 @@ fn iql_agents(agents: usize, ds: &OfflineDataset, seed: u64) -> anyhow::Result<o
 }
 
 /// Seconds per step of `agents` batched IQL agents, after `warmup` steps.
-fn iql_seconds_per_step(agents: usize, ds: &OfflineDataset, steps: usize) -> anyhow::Result<f64> {
+fn iql_seconds_per_step(
+    agents: usize,
+    threads: usize,
+    ds: &OfflineDataset,
+    steps: usize,
+) -> anyhow::Result<f64> {
     use offline_rl::OfflineAlgorithm;
     let mut iql = iql_agents(agents, ds, 1)?;
+    iql.set_threads(threads);
     for _ in 0..steps.div_ceil(10).max(3) {
         iql.step()?;
     }
@@ -400,12 +406,12 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     let ds = synthetic_dataset(20, 7)?;
     let gflops = nn_kernels::measure_sgemm_gflops(1024, 1.0);
     let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
-    let t1 = iql_seconds_per_step(1, &ds, steps)?;
-    let tk = iql_seconds_per_step(agents, &ds, steps.div_ceil(agents).max(20))?;
-    let two_core_start = Instant::now();
+    let t1 = iql_seconds_per_step(1, 1, &ds, steps)?;
+    let tk = iql_seconds_per_step(agents, 1, &ds, steps.div_ceil(agents).max(20))?;
+    let tk2 = iql_seconds_per_step(agents, 2, &ds, steps.div_ceil(agents).max(20))?;
     let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
         let handles: Vec<_> = (0..2)
-            .map(|_| s.spawn(|| iql_seconds_per_step(1, &ds, steps)))
+            .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps)))
             .collect();
         handles
             .into_iter()
@@ -416,7 +422,6 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
             .collect()
     })?;
     let two_core = per_thread.iter().map(|t| 1.0 / t).sum::<f64>();
-    let _ = two_core_start;
     let mut r = String::new();
     writeln!(r, "IQL update at Meta-World sizes: obs {OBS}, act {ACT}, batch 256, 2x256 ReLU, twin Q + V + actor")?;
     writeln!(
@@ -446,6 +451,11 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     )?;
     row(
         &mut r,
+        &format!("K = {agents} batched, two threads"),
+        agents as f64 / tk2,
+    )?;
+    row(
+        &mut r,
         &format!("K = {agents} as {agents} sequential K = 1 runs"),
         1.0 / t1,
     )?;
@@ -453,8 +463,9 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     writeln!(r)?;
     writeln!(
         r,
-        "K = {agents} batched vs {agents} sequential K = 1 runs: {:.2}x",
-        agents as f64 * t1 / tk
+        "K = {agents} batched vs {agents} sequential K = 1 runs: {:.2}x on one thread, {:.2}x on two",
+        agents as f64 * t1 / tk,
+        agents as f64 * t1 / tk2
     )?;
     writeln!(
         r,
