@@ -22,6 +22,16 @@ pub trait OfflineAlgorithm {
     /// One gradient step of every agent.
     fn step(&mut self) -> Result<Self::Metrics>;
 
+    /// `n ≥ 1` steps of every agent, returning the last step's metrics. Algorithms whose
+    /// agents are independent override it to run them without synchronising every step.
+    fn steps(&mut self, n: u64) -> Result<Self::Metrics> {
+        let mut last = self.step()?;
+        for _ in 1..n {
+            last = self.step()?;
+        }
+        Ok(last)
+    }
+
     /// Steps taken so far (restored by a resumed checkpoint).
     fn steps_done(&self) -> u64;
 
@@ -106,8 +116,23 @@ pub fn train<A: OfflineAlgorithm>(
     let mut window = (Instant::now(), first);
     let mut last = None;
     let mut checkpoint = None;
+    // Run in chunks up to the next log, evaluation or checkpoint point.
+    let checkpoint_every = if config.checkpoint_dir.is_some() {
+        config.checkpoint_every
+    } else {
+        0
+    };
+    let every = [config.log_every, config.eval_every, checkpoint_every];
     while alg.steps_done() < config.steps {
-        let metrics = alg.step()?;
+        let now = alg.steps_done();
+        let next = every
+            .iter()
+            .filter(|&&e| e > 0)
+            .map(|&e| (now / e + 1) * e)
+            .chain(std::iter::once(config.steps))
+            .min()
+            .unwrap_or(config.steps);
+        let metrics = alg.steps(next - now)?;
         let step = alg.steps_done();
         if config.log_every > 0 && step.is_multiple_of(config.log_every) {
             let rate = (step - window.1) as f64 / window.0.elapsed().as_secs_f64().max(1e-9);

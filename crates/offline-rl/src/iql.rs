@@ -389,7 +389,26 @@ impl fmt::Display for IqlLosses {
     }
 }
 
-/// Reusable per-step buffers.
+/// The expectile loss `|τ − 1(u < 0)|·u²` of one residual and its derivative in `u`.
+pub fn expectile_loss(u: f32, tau: f32) -> (f32, f32) {
+    let w = if u < 0.0 { 1.0 - tau } else { tau };
+    (w * u * u, 2.0 * w * u)
+}
+
+/// The AWR weight `min(exp(α·advantage), max_weight)`.
+pub fn advantage_weight(advantage: f32, temperature: f32, max_weight: f32) -> f32 {
+    (temperature * advantage).exp().min(max_weight)
+}
+
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+/// The seed of agent `k` of a run seeded `seed` (SplitMix64 derivation).
+pub fn agent_seed(seed: u64, k: usize) -> u64 {
+    let mut r = SplitMix64::new(seed ^ (k as u64).wrapping_mul(0xd605_bbb5_8c8a_bbd9));
+    r.next_u64()
+}
+
+/// Reusable per-step buffers of one agent.
 #[derive(Debug, Clone)]
 struct Buffers {
     obs: Vec<f32>,
@@ -415,13 +434,10 @@ struct Buffers {
     g_actor: Vec<f32>,
 }
 
-/// `K` IQL agents trained together on stacked weights.
+/// One agent: twin critics (a 2-member stack sharing its input), their targets, value,
+/// actor, optimisers, its own minibatch stream and buffers.
 #[derive(Debug, Clone)]
-pub struct Iql {
-    config: IqlConfig,
-    data: IqlData,
-    agent_seeds: Vec<u64>,
-    /// Twin critics: members `2k`, `2k + 1` belong to agent `k` and share its input.
+struct Agent {
     q: StackedMlp,
     q_target: StackedMlp,
     v: StackedMlp,
@@ -431,27 +447,195 @@ pub struct Iql {
     opt_v: Adam,
     opt_actor: Adam,
     opt_log_std: Adam,
-    rngs: Vec<SplitMix64>,
-    step: u64,
-    threads: usize,
+    rng: SplitMix64,
     buf: Buffers,
 }
 
-/// The seed of agent `k` of a run seeded `seed` (SplitMix64 derivation).
-pub fn agent_seed(seed: u64, k: usize) -> u64 {
-    let mut r = SplitMix64::new(seed ^ (k as u64).wrapping_mul(0xd605_bbb5_8c8a_bbd9));
-    r.next_u64()
+/// Losses of one agent's step.
+#[derive(Debug, Clone, Copy, Default)]
+struct AgentLosses {
+    value: f32,
+    critic: f32,
+    actor: f32,
+    mean_weight: f32,
 }
 
-fn stack(nets: Vec<StackedMlp>, group: usize) -> StackedMlp {
-    let shape = nets[0].shape().clone();
-    let members = nets.iter().map(StackedMlp::members).sum();
-    let params = nets
-        .iter()
-        .flat_map(|n| n.params().iter().copied())
-        .collect();
-    StackedMlp::from_params(shape, members, group, params)
-        .unwrap_or_else(|e| panic!("stacking networks of one shape: {e}"))
+impl Agent {
+    fn new(config: &IqlConfig, od: usize, ad: usize, seed: u64) -> Self {
+        let mut init = SplitMix64::new(seed);
+        let q = StackedMlp::new(MlpShape::new(od + ad, &config.hidden, 1), 2, 2, &mut init);
+        let v = StackedMlp::new(MlpShape::new(od, &config.hidden, 1), 1, 1, &mut init);
+        let actor = StackedMlp::new(MlpShape::new(od, &config.hidden, ad), 1, 1, &mut init);
+        let b = config.batch_size;
+        let adam = AdamConfig::default();
+        let buf = Buffers {
+            obs: vec![0.0; b * od],
+            obs_act: vec![0.0; b * (od + ad)],
+            next_obs: vec![0.0; b * od],
+            act: vec![0.0; b * ad],
+            rew: vec![0.0; b],
+            not_done: vec![0.0; b],
+            target_q: vec![0.0; b],
+            next_v: vec![0.0; b],
+            weights: vec![0.0; b],
+            ws_q: MlpWorkspace::new(&q, b),
+            ws_q_target: MlpWorkspace::new(&q, b),
+            ws_v: MlpWorkspace::new(&v, b),
+            ws_v_next: MlpWorkspace::new(&v, b),
+            ws_actor: MlpWorkspace::new(&actor, b),
+            d_q: vec![0.0; 2 * b],
+            d_v: vec![0.0; b],
+            d_actor: vec![0.0; b * ad],
+            d_log_std: vec![0.0; ad],
+            g_q: vec![0.0; q.params().len()],
+            g_v: vec![0.0; v.params().len()],
+            g_actor: vec![0.0; actor.params().len()],
+        };
+        Self {
+            opt_q: Adam::new(adam, q.params().len()),
+            opt_v: Adam::new(adam, v.params().len()),
+            opt_actor: Adam::new(adam, actor.params().len()),
+            opt_log_std: Adam::new(adam, ad),
+            q_target: q.clone(),
+            q,
+            v,
+            actor,
+            log_std: vec![0.0; ad],
+            rng: SplitMix64::new(seed ^ 0x5bd1_e995_0000_0001),
+            buf,
+        }
+    }
+
+    /// Samples this agent's minibatch into its buffers with an index gather.
+    fn gather(&mut self, data: &IqlData, rewards: &[f32], b: usize) {
+        let (od, ad, n) = (data.obs_dim, data.act_dim, data.len());
+        let buf = &mut self.buf;
+        for r in 0..b {
+            let i = self.rng.index(n);
+            let o = &data.observations[i * od..(i + 1) * od];
+            let a = &data.actions[i * ad..(i + 1) * ad];
+            buf.obs[r * od..(r + 1) * od].copy_from_slice(o);
+            buf.next_obs[r * od..(r + 1) * od]
+                .copy_from_slice(&data.next_observations[i * od..(i + 1) * od]);
+            let sa = &mut buf.obs_act[r * (od + ad)..(r + 1) * (od + ad)];
+            sa[..od].copy_from_slice(o);
+            sa[od..].copy_from_slice(a);
+            buf.act[r * ad..(r + 1) * ad].copy_from_slice(a);
+            buf.rew[r] = rewards[i];
+            buf.not_done[r] = data.not_done[i];
+        }
+    }
+
+    /// One IQL step of this agent (see the module docs for the three losses).
+    fn step(
+        &mut self,
+        data: &IqlData,
+        rewards: &[f32],
+        cfg: &IqlConfig,
+        actor_lr: f32,
+    ) -> AgentLosses {
+        let (ad, b) = (data.act_dim, cfg.batch_size);
+        self.gather(data, rewards, b);
+        let inv_b = 1.0 / b as f32;
+        let buf = &mut self.buf;
+        let mut out = AgentLosses::default();
+
+        // Targets from the networks as they are before this step.
+        self.q_target.forward(&buf.obs_act, &mut buf.ws_q_target);
+        let tq = buf.ws_q_target.output(&self.q_target);
+        for (r, t) in buf.target_q.iter_mut().enumerate() {
+            *t = tq[r].min(tq[b + r]);
+        }
+        self.v.forward(&buf.next_obs, &mut buf.ws_v_next);
+        buf.next_v.copy_from_slice(buf.ws_v_next.output(&self.v));
+        self.v.forward(&buf.obs, &mut buf.ws_v);
+
+        // Value (expectile) loss and the advantage weights.
+        {
+            let v = buf.ws_v.output(&self.v);
+            for r in 0..b {
+                let u = buf.target_q[r] - v[r];
+                let (l, dl) = expectile_loss(u, cfg.expectile);
+                out.value += l * inv_b;
+                buf.d_v[r] = -dl * inv_b;
+                let w = advantage_weight(u, cfg.temperature, cfg.max_weight);
+                buf.weights[r] = w;
+                out.mean_weight += w * inv_b;
+            }
+        }
+        self.v
+            .backward(&buf.obs, &mut buf.ws_v, &buf.d_v, &mut buf.g_v);
+
+        // Actor: advantage-weighted log-likelihood of the dataset actions.
+        self.actor.forward(&buf.obs, &mut buf.ws_actor);
+        {
+            let pre = buf.ws_actor.output(&self.actor);
+            buf.d_log_std.fill(0.0);
+            let ls = &self.log_std;
+            for r in 0..b {
+                let w = buf.weights[r] * inv_b;
+                let mut logp = 0.0;
+                for j in 0..ad {
+                    let l = ls[j].clamp(cfg.log_std_min, cfg.log_std_max);
+                    let inv_var = (-2.0 * l).exp();
+                    let mean = pre[r * ad + j].tanh();
+                    let diff = buf.act[r * ad + j] - mean;
+                    logp += -0.5 * diff * diff * inv_var - l - HALF_LN_2PI;
+                    buf.d_actor[r * ad + j] = -w * diff * inv_var * (1.0 - mean * mean);
+                    if ls[j] > cfg.log_std_min && ls[j] < cfg.log_std_max {
+                        buf.d_log_std[j] += -w * (diff * diff * inv_var - 1.0);
+                    }
+                }
+                out.actor -= w * logp;
+            }
+        }
+        self.actor
+            .backward(&buf.obs, &mut buf.ws_actor, &buf.d_actor, &mut buf.g_actor);
+
+        // Critic: regression of both critics onto r + γ·(1 − d)·V(s′).
+        self.q.forward(&buf.obs_act, &mut buf.ws_q);
+        {
+            let q = buf.ws_q.output(&self.q);
+            for r in 0..b {
+                let y = buf.rew[r] + cfg.discount * buf.not_done[r] * buf.next_v[r];
+                for c in 0..2 {
+                    let diff = q[c * b + r] - y;
+                    out.critic += diff * diff * inv_b;
+                    buf.d_q[c * b + r] = 2.0 * diff * inv_b;
+                }
+            }
+        }
+        self.q
+            .backward(&buf.obs_act, &mut buf.ws_q, &buf.d_q, &mut buf.g_q);
+
+        self.opt_v.step(self.v.params_mut(), &buf.g_v, cfg.value_lr);
+        self.opt_actor
+            .step(self.actor.params_mut(), &buf.g_actor, actor_lr);
+        self.opt_log_std
+            .step(&mut self.log_std, &buf.d_log_std, actor_lr);
+        self.opt_q
+            .step(self.q.params_mut(), &buf.g_q, cfg.critic_lr);
+        self.q_target.polyak_from(&self.q, cfg.target_update);
+        out
+    }
+}
+
+/// `K` independent IQL agents trained together.
+///
+/// Each agent owns its networks, optimiser state, minibatch stream and buffers, so a run of
+/// `K` agents equals `K` separate runs with the same seeds. On the CPU the agents step one
+/// after another on one thread (measured here: interleaving the members of a stacked batch
+/// layer by layer was 13% *slower*, as each agent's activations fall out of L2 before its
+/// backward pass), or spread over a pool of threads with [`Iql::set_threads`], which is
+/// where a batched run beats `K` sequential runs.
+#[derive(Debug)]
+pub struct Iql {
+    config: IqlConfig,
+    data: IqlData,
+    agent_seeds: Vec<u64>,
+    agents: Vec<Agent>,
+    step: u64,
+    threads: usize,
 }
 
 impl Iql {
@@ -480,61 +664,34 @@ impl Iql {
                 data.rewards.len()
             )));
         }
-        let (od, ad) = (data.obs_dim, data.act_dim);
-        let q_shape = MlpShape::new(od + ad, &config.hidden, 1);
-        let v_shape = MlpShape::new(od, &config.hidden, 1);
-        let a_shape = MlpShape::new(od, &config.hidden, ad);
-        let (mut qs, mut vs, mut actors) = (Vec::new(), Vec::new(), Vec::new());
-        for &s in &agent_seeds {
-            let mut init = SplitMix64::new(s);
-            qs.push(StackedMlp::new(q_shape.clone(), 2, 2, &mut init));
-            vs.push(StackedMlp::new(v_shape.clone(), 1, 1, &mut init));
-            actors.push(StackedMlp::new(a_shape.clone(), 1, 1, &mut init));
-        }
-        let q = stack(qs, 2);
-        let v = stack(vs, 1);
-        let actor = stack(actors, 1);
-        let rngs = agent_seeds
+        let agents = agent_seeds
             .iter()
-            .map(|&s| SplitMix64::new(s ^ 0x5bd1_e995_0000_0001))
+            .map(|&s| Agent::new(&config, data.obs_dim, data.act_dim, s))
             .collect();
-        let adam = AdamConfig::default();
-        let buf = Buffers::new(&config, &q, &v, &actor, k, od, ad);
         Ok(Self {
-            opt_q: Adam::new(adam, q.params().len()),
-            opt_v: Adam::new(adam, v.params().len()),
-            opt_actor: Adam::new(adam, actor.params().len()),
-            opt_log_std: Adam::new(adam, k * ad),
-            q_target: q.clone(),
-            q,
-            v,
-            actor,
-            log_std: vec![0.0; k * ad],
-            rngs,
-            step: 0,
-            threads: 1,
-            buf,
             config,
             data,
             agent_seeds,
+            agents,
+            step: 0,
+            threads: 1,
         })
     }
 
-    /// Spreads the agents' networks over `threads` threads (default 1). Results are the
-    /// same for any thread count; one thread per learner is fastest for a single agent on
-    /// this project's 2-core machines, two pay off for `K ≥ 2` batched agents.
+    /// Steps the agents on `threads` threads (1, the default: on the calling thread).
+    /// Results are identical for any thread count.
     pub fn set_threads(&mut self, threads: usize) {
         self.threads = threads.max(1);
-    }
-
-    /// The configuration.
-    pub fn config(&self) -> &IqlConfig {
-        &self.config
     }
 
     #[cfg(test)]
     pub(crate) fn data_for_tests(&self) -> IqlData {
         self.data.clone()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &IqlConfig {
+        &self.config
     }
 
     /// The agents' seeds.
@@ -548,211 +705,109 @@ impl Iql {
         if let Some(n) = &self.data.obs_norm {
             n.apply(&mut x);
         }
-        self.v.forward_member(k, &x, rows)
+        self.agents[k].v.forward_member(0, &x, rows)
     }
 
-    /// Learning rate of the actor at the current step.
-    fn actor_lr(&self) -> f32 {
-        match self.config.actor_schedule {
-            ActorSchedule::Constant => self.config.actor_lr,
-            ActorSchedule::Cosine => {
-                let t = (self.step as f64 / self.config.steps as f64).min(1.0);
-                (f64::from(self.config.actor_lr) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
-                    as f32
+    /// `n` steps of every agent, with agents spread over the threads and no
+    /// synchronisation between steps: a thread takes any agent that is free, runs a chunk
+    /// of its steps and moves on, so `K` agents keep both cores busy even when `K` is odd.
+    fn run_steps(&mut self, n: u64) -> Result<Vec<AgentLosses>> {
+        const CHUNK: u64 = 16;
+        let (data, cfg, step0) = (&self.data, &self.config, self.step);
+        let shared = data.rewards.len() == 1;
+        let run = |k: usize, agent: &mut Agent, from: u64, to: u64| {
+            let rewards = &data.rewards[if shared { 0 } else { k }];
+            let mut last = AgentLosses::default();
+            for t in from..to {
+                last = agent.step(data, rewards, cfg, actor_lr(cfg, step0 + t));
             }
-        }
-    }
-
-    fn gather(&mut self) {
-        let (od, ad, b) = (self.data.obs_dim, self.data.act_dim, self.config.batch_size);
-        let n = self.data.len();
-        let shared = self.data.rewards.len() == 1;
-        let buf = &mut self.buf;
-        for (k, rng) in self.rngs.iter_mut().enumerate() {
-            let rewards = &self.data.rewards[if shared { 0 } else { k }];
-            for r in 0..b {
-                let i = rng.index(n);
-                let row = k * b + r;
-                let o = &self.data.observations[i * od..(i + 1) * od];
-                let a = &self.data.actions[i * ad..(i + 1) * ad];
-                buf.obs[row * od..(row + 1) * od].copy_from_slice(o);
-                buf.next_obs[row * od..(row + 1) * od]
-                    .copy_from_slice(&self.data.next_observations[i * od..(i + 1) * od]);
-                let sa = &mut buf.obs_act[row * (od + ad)..(row + 1) * (od + ad)];
-                sa[..od].copy_from_slice(o);
-                sa[od..].copy_from_slice(a);
-                buf.act[row * ad..(row + 1) * ad].copy_from_slice(a);
-                buf.rew[row] = rewards[i];
-                buf.not_done[row] = self.data.not_done[i];
-            }
-        }
-    }
-}
-
-impl Buffers {
-    fn new(
-        config: &IqlConfig,
-        q: &StackedMlp,
-        v: &StackedMlp,
-        actor: &StackedMlp,
-        k: usize,
-        od: usize,
-        ad: usize,
-    ) -> Self {
-        let b = config.batch_size;
-        Self {
-            obs: vec![0.0; k * b * od],
-            obs_act: vec![0.0; k * b * (od + ad)],
-            next_obs: vec![0.0; k * b * od],
-            act: vec![0.0; k * b * ad],
-            rew: vec![0.0; k * b],
-            not_done: vec![0.0; k * b],
-            target_q: vec![0.0; k * b],
-            next_v: vec![0.0; k * b],
-            weights: vec![0.0; k * b],
-            ws_q: MlpWorkspace::new(q, b),
-            ws_q_target: MlpWorkspace::new(q, b),
-            ws_v: MlpWorkspace::new(v, b),
-            ws_v_next: MlpWorkspace::new(v, b),
-            ws_actor: MlpWorkspace::new(actor, b),
-            d_q: vec![0.0; 2 * k * b],
-            d_v: vec![0.0; k * b],
-            d_actor: vec![0.0; k * b * ad],
-            d_log_std: vec![0.0; k * ad],
-            g_q: vec![0.0; q.params().len()],
-            g_v: vec![0.0; v.params().len()],
-            g_actor: vec![0.0; actor.params().len()],
-        }
+            last
+        };
+        let threads = self.threads.min(self.agents.len());
+        let per_agent: Vec<AgentLosses> = if threads <= 1 {
+            self.agents
+                .iter_mut()
+                .enumerate()
+                .map(|(k, a)| run(k, a, 0, n))
+                .collect()
+        } else {
+            let slots: Vec<std::sync::Mutex<(&mut Agent, u64, AgentLosses)>> = self
+                .agents
+                .iter_mut()
+                .map(|a| std::sync::Mutex::new((a, 0, AgentLosses::default())))
+                .collect();
+            let remaining = std::sync::atomic::AtomicUsize::new(slots.len());
+            std::thread::scope(|scope| {
+                for _ in 0..threads {
+                    scope.spawn(|| {
+                        while remaining.load(std::sync::atomic::Ordering::Acquire) > 0 {
+                            let mut worked = false;
+                            for (k, slot) in slots.iter().enumerate() {
+                                let Ok(mut guard) = slot.try_lock() else {
+                                    continue;
+                                };
+                                let (agent, done, last) = &mut *guard;
+                                if *done >= n {
+                                    continue;
+                                }
+                                let to = (*done + CHUNK).min(n);
+                                *last = run(k, agent, *done, to);
+                                *done = to;
+                                worked = true;
+                                if to == n {
+                                    remaining.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
+                                }
+                            }
+                            if !worked {
+                                std::thread::yield_now();
+                            }
+                        }
+                    });
+                }
+            });
+            slots
+                .into_iter()
+                .map(|m| m.into_inner().map_or_else(|p| p.into_inner().2, |g| g.2))
+                .collect()
+        };
+        self.step += n;
+        Ok(per_agent)
     }
 }
 
-/// The expectile loss `|τ − 1(u < 0)|·u²` of one residual and its derivative in `u`.
-pub fn expectile_loss(u: f32, tau: f32) -> (f32, f32) {
-    let w = if u < 0.0 { 1.0 - tau } else { tau };
-    (w * u * u, 2.0 * w * u)
+/// Learning rate of the actor at step `step`.
+fn actor_lr(cfg: &IqlConfig, step: u64) -> f32 {
+    match cfg.actor_schedule {
+        ActorSchedule::Constant => cfg.actor_lr,
+        ActorSchedule::Cosine => {
+            let t = (step as f64 / cfg.steps as f64).min(1.0);
+            (f64::from(cfg.actor_lr) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())) as f32
+        }
+    }
 }
-
-/// The AWR weight `min(exp(α·advantage), max_weight)`.
-pub fn advantage_weight(advantage: f32, temperature: f32, max_weight: f32) -> f32 {
-    (temperature * advantage).exp().min(max_weight)
-}
-
-const HALF_LN_2PI: f32 = 0.918_938_5;
 
 impl OfflineAlgorithm for Iql {
     type Policy = IqlPolicy;
     type Metrics = IqlLosses;
 
     fn step(&mut self) -> Result<IqlLosses> {
-        self.gather();
-        let cfg = &self.config;
-        let (ad, b) = (self.data.act_dim, cfg.batch_size);
-        let k = self.agent_seeds.len();
-        let inv_b = 1.0 / b as f32;
-        let buf = &mut self.buf;
+        self.steps(1)
+    }
 
-        // Targets from the networks as they are before this step.
-        self.q_target
-            .forward_threads(&buf.obs_act, &mut buf.ws_q_target, self.threads);
-        let tq = buf.ws_q_target.output(&self.q_target);
-        for (i, t) in buf.target_q.iter_mut().enumerate() {
-            let (agent, r) = (i / b, i % b);
-            *t = tq[2 * agent * b + r].min(tq[(2 * agent + 1) * b + r]);
+    fn steps(&mut self, n: u64) -> Result<IqlLosses> {
+        if n == 0 {
+            return Err(Error::Training("IQL: asked for 0 steps".into()));
         }
-        self.v
-            .forward_threads(&buf.next_obs, &mut buf.ws_v_next, self.threads);
-        buf.next_v.copy_from_slice(buf.ws_v_next.output(&self.v));
-        self.v
-            .forward_threads(&buf.obs, &mut buf.ws_v, self.threads);
-
-        // Value (expectile) loss and the advantage weights.
-        let mut losses = IqlLosses {
-            value: vec![0.0; k],
-            critic: vec![0.0; k],
-            actor: vec![0.0; k],
-            mean_weight: vec![0.0; k],
+        let per_agent = self.run_steps(n)?;
+        let losses = IqlLosses {
+            value: per_agent.iter().map(|l| l.value).collect(),
+            critic: per_agent.iter().map(|l| l.critic).collect(),
+            actor: per_agent.iter().map(|l| l.actor).collect(),
+            mean_weight: per_agent.iter().map(|l| l.mean_weight).collect(),
         };
-        {
-            let v = buf.ws_v.output(&self.v);
-            for i in 0..k * b {
-                let u = buf.target_q[i] - v[i];
-                let (l, dl) = expectile_loss(u, cfg.expectile);
-                losses.value[i / b] += l * inv_b;
-                buf.d_v[i] = -dl * inv_b;
-                let w = advantage_weight(u, cfg.temperature, cfg.max_weight);
-                buf.weights[i] = w;
-                losses.mean_weight[i / b] += w * inv_b;
-            }
-        }
-        self.v
-            .backward(&buf.obs, &mut buf.ws_v, &buf.d_v, &mut buf.g_v);
-
-        // Actor: advantage-weighted log-likelihood of the dataset actions.
-        self.actor
-            .forward_threads(&buf.obs, &mut buf.ws_actor, self.threads);
-        {
-            let pre = buf.ws_actor.output(&self.actor);
-            buf.d_log_std.fill(0.0);
-            for agent in 0..k {
-                let ls = &self.log_std[agent * ad..(agent + 1) * ad];
-                for r in 0..b {
-                    let row = agent * b + r;
-                    let w = buf.weights[row] * inv_b;
-                    let mut logp = 0.0;
-                    for j in 0..ad {
-                        let l = ls[j].clamp(cfg.log_std_min, cfg.log_std_max);
-                        let inv_var = (-2.0 * l).exp();
-                        let mean = pre[row * ad + j].tanh();
-                        let diff = buf.act[row * ad + j] - mean;
-                        logp += -0.5 * diff * diff * inv_var - l - HALF_LN_2PI;
-                        buf.d_actor[row * ad + j] = -w * diff * inv_var * (1.0 - mean * mean);
-                        if ls[j] > cfg.log_std_min && ls[j] < cfg.log_std_max {
-                            buf.d_log_std[agent * ad + j] += -w * (diff * diff * inv_var - 1.0);
-                        }
-                    }
-                    losses.actor[agent] -= w * logp;
-                }
-            }
-        }
-        self.actor
-            .backward(&buf.obs, &mut buf.ws_actor, &buf.d_actor, &mut buf.g_actor);
-
-        // Critic: regression of both critics onto r + γ·(1 − d)·V(s′).
-        self.q
-            .forward_threads(&buf.obs_act, &mut buf.ws_q, self.threads);
-        {
-            let q = buf.ws_q.output(&self.q);
-            for agent in 0..k {
-                for r in 0..b {
-                    let row = agent * b + r;
-                    let y = buf.rew[row] + cfg.discount * buf.not_done[row] * buf.next_v[row];
-                    for c in 0..2 {
-                        let m = (2 * agent + c) * b + r;
-                        let diff = q[m] - y;
-                        losses.critic[agent] += diff * diff * inv_b;
-                        buf.d_q[m] = 2.0 * diff * inv_b;
-                    }
-                }
-            }
-        }
-        self.q
-            .backward(&buf.obs_act, &mut buf.ws_q, &buf.d_q, &mut buf.g_q);
-
-        let actor_lr = self.actor_lr();
-        let cfg = &self.config;
-        self.opt_v
-            .step(self.v.params_mut(), &self.buf.g_v, cfg.value_lr);
-        self.opt_actor
-            .step(self.actor.params_mut(), &self.buf.g_actor, actor_lr);
-        self.opt_log_std
-            .step(&mut self.log_std, &self.buf.d_log_std, actor_lr);
-        self.opt_q
-            .step(self.q.params_mut(), &self.buf.g_q, cfg.critic_lr);
-        self.q_target.polyak_from(&self.q, cfg.target_update);
-        self.step += 1;
         if losses.critic.iter().any(|l| !l.is_finite()) {
             return Err(Error::Training(format!(
-                "IQL diverged at step {}: critic loss {:?} (check the reward scale)",
+                "IQL diverged by step {}: critic loss {:?} (check the reward scale)",
                 self.step, losses.critic
             )));
         }
@@ -764,14 +819,15 @@ impl OfflineAlgorithm for Iql {
     }
 
     fn agents(&self) -> usize {
-        self.agent_seeds.len()
+        self.agents.len()
     }
 
     fn policy(&self, agent: usize) -> IqlPolicy {
-        let ad = self.data.act_dim;
+        let a = &self.agents[agent];
         IqlPolicy {
-            actor: self.actor.extract_member(agent),
-            log_std: self.log_std[agent * ad..(agent + 1) * ad]
+            actor: a.actor.clone(),
+            log_std: a
+                .log_std
                 .iter()
                 .map(|l| l.clamp(self.config.log_std_min, self.config.log_std_max))
                 .collect(),
@@ -787,22 +843,26 @@ impl OfflineAlgorithm for Iql {
         })?;
         let previous = read_latest(dir)?;
         let name = format!("ckpt-{:010}", self.step);
-        let opts = [
-            ("q", &self.opt_q),
-            ("v", &self.opt_v),
-            ("actor", &self.opt_actor),
-            ("log_std", &self.opt_log_std),
-        ];
-        let mut tensors: Vec<(String, &[f32])> = vec![
-            ("q".into(), self.q.params()),
-            ("q_target".into(), self.q_target.params()),
-            ("v".into(), self.v.params()),
-            ("actor".into(), self.actor.params()),
-            ("log_std".into(), &self.log_std),
-        ];
-        for (n, o) in &opts {
-            tensors.push((format!("adam.{n}.m"), &o.state().m));
-            tensors.push((format!("adam.{n}.v"), &o.state().v));
+        let mut tensors: Vec<(String, &[f32])> = Vec::new();
+        for (k, a) in self.agents.iter().enumerate() {
+            for (n, t) in [
+                ("q", a.q.params()),
+                ("q_target", a.q_target.params()),
+                ("v", a.v.params()),
+                ("actor", a.actor.params()),
+                ("log_std", a.log_std.as_slice()),
+            ] {
+                tensors.push((format!("agent{k}.{n}"), t));
+            }
+            for (n, o) in [
+                ("q", &a.opt_q),
+                ("v", &a.opt_v),
+                ("actor", &a.opt_actor),
+                ("log_std", &a.opt_log_std),
+            ] {
+                tensors.push((format!("agent{k}.adam.{n}.m"), &o.state().m));
+                tensors.push((format!("agent{k}.adam.{n}.v"), &o.state().v));
+            }
         }
         let named: Vec<(&str, &[f32])> = tensors.iter().map(|(n, t)| (n.as_str(), *t)).collect();
         save_tensors(&dir.join(format!("{name}.safetensors")), &named)?;
@@ -812,8 +872,8 @@ impl OfflineAlgorithm for Iql {
             step: self.step,
             config: self.config.clone(),
             agent_seeds: self.agent_seeds.clone(),
-            rng_states: self.rngs.iter().map(SplitMix64::state).collect(),
-            adam_steps: opts.iter().map(|(_, o)| o.state().t).collect(),
+            rng_states: self.agents.iter().map(|a| a.rng.state()).collect(),
+            adam_steps: self.agents.iter().map(|a| a.opt_q.state().t).collect(),
             data_fingerprint: self.data.fingerprint.clone(),
             obs_dim: self.data.obs_dim,
             act_dim: self.data.act_dim,
@@ -839,6 +899,7 @@ struct CheckpointMeta {
     config: IqlConfig,
     agent_seeds: Vec<u64>,
     rng_states: Vec<u64>,
+    /// Optimiser step count of each agent (its four optimisers step together).
     adam_steps: Vec<u64>,
     data_fingerprint: String,
     obs_dim: usize,
@@ -878,7 +939,7 @@ impl Iql {
             )));
         }
         let k = meta.agent_seeds.len();
-        if meta.rng_states.len() != k || meta.adam_steps.len() != 4 {
+        if meta.rng_states.len() != k || meta.adam_steps.len() != k {
             return Err(fail(format!(
                 "{} RNG states and {} optimiser step counts for {k} agents",
                 meta.rng_states.len(),
@@ -887,32 +948,35 @@ impl Iql {
         }
         let mut iql = Self::with_seeds(meta.config, data, meta.agent_seeds)?;
         let file = TensorFile::load(&dir.join(format!("{name}.safetensors")))?;
-        let load_net = |net: &StackedMlp, name: &str| -> Result<StackedMlp> {
-            let p = file.get(name, net.params().len())?;
-            StackedMlp::from_params(net.shape().clone(), net.members(), net.input_group(), p)
-                .map_err(|e| fail(e.to_string()))
-        };
-        iql.q = load_net(&iql.q, "q")?;
-        iql.q_target = load_net(&iql.q_target, "q_target")?;
-        iql.v = load_net(&iql.v, "v")?;
-        iql.actor = load_net(&iql.actor, "actor")?;
-        iql.log_std = file.get("log_std", iql.log_std.len())?;
         let adam = AdamConfig::default();
-        let load_opt = |n: &str, len: usize, t: u64| -> Result<Adam> {
-            Ok(Adam::from_state(
-                adam,
-                AdamState {
-                    t,
-                    m: file.get(&format!("adam.{n}.m"), len)?,
-                    v: file.get(&format!("adam.{n}.v"), len)?,
-                },
-            ))
-        };
-        iql.opt_q = load_opt("q", iql.q.params().len(), meta.adam_steps[0])?;
-        iql.opt_v = load_opt("v", iql.v.params().len(), meta.adam_steps[1])?;
-        iql.opt_actor = load_opt("actor", iql.actor.params().len(), meta.adam_steps[2])?;
-        iql.opt_log_std = load_opt("log_std", iql.log_std.len(), meta.adam_steps[3])?;
-        iql.rngs = meta.rng_states.into_iter().map(SplitMix64::new).collect();
+        for (k, a) in iql.agents.iter_mut().enumerate() {
+            let net = |net: &StackedMlp, n: &str| -> Result<StackedMlp> {
+                let p = file.get(&format!("agent{k}.{n}"), net.params().len())?;
+                StackedMlp::from_params(net.shape().clone(), net.members(), net.input_group(), p)
+                    .map_err(|e| fail(e.to_string()))
+            };
+            a.q = net(&a.q, "q")?;
+            a.q_target = net(&a.q_target, "q_target")?;
+            a.v = net(&a.v, "v")?;
+            a.actor = net(&a.actor, "actor")?;
+            a.log_std = file.get(&format!("agent{k}.log_std"), a.log_std.len())?;
+            let t = meta.adam_steps[k];
+            let opt = |n: &str, len: usize| -> Result<Adam> {
+                Ok(Adam::from_state(
+                    adam,
+                    AdamState {
+                        t,
+                        m: file.get(&format!("agent{k}.adam.{n}.m"), len)?,
+                        v: file.get(&format!("agent{k}.adam.{n}.v"), len)?,
+                    },
+                ))
+            };
+            a.opt_q = opt("q", a.q.params().len())?;
+            a.opt_v = opt("v", a.v.params().len())?;
+            a.opt_actor = opt("actor", a.actor.params().len())?;
+            a.opt_log_std = opt("log_std", a.log_std.len())?;
+            a.rng = SplitMix64::new(meta.rng_states[k]);
+        }
         iql.step = meta.step;
         Ok(iql)
     }

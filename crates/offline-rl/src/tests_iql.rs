@@ -274,3 +274,28 @@ fn sampled_actions_are_seeded_and_within_bounds() {
     assert!(a.iter().all(|x| (-1.0..=1.0).contains(x)));
     assert_ne!(a, p.act(&[0.5, 0.5]).unwrap());
 }
+
+#[test]
+fn threads_and_chunked_steps_do_not_change_results() {
+    let ds = PointNav::dataset(10, 8);
+    let config = IqlConfig {
+        hidden: vec![16, 16],
+        batch_size: 16,
+        ..small_config()
+    };
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let mut one = Iql::new(config.clone(), data.clone(), 3).unwrap();
+    let mut last = None;
+    for _ in 0..40 {
+        last = Some(one.step().unwrap());
+    }
+    let mut two = Iql::new(config, data, 3).unwrap();
+    two.set_threads(2);
+    let chunked = two.steps(40).unwrap();
+    assert_eq!(last.unwrap(), chunked);
+    assert_eq!(two.steps_done(), 40);
+    let obs = [0.2, 0.4];
+    for k in 0..3 {
+        assert_eq!(one.policy(k).act(&obs).unwrap(), two.policy(k).act(&obs).unwrap());
+    }
+}

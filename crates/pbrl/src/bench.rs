@@ -369,9 +369,7 @@ fn iql_seconds_per_step(
         iql.step()?;
     }
     let t = Instant::now();
-    for _ in 0..steps {
-        iql.step()?;
-    }
+    iql.steps(steps as u64)?;
     Ok(t.elapsed().as_secs_f64() / steps as f64)
 }
 
@@ -406,28 +404,47 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     let ds = synthetic_dataset(20, 7)?;
     let gflops = nn_kernels::measure_sgemm_gflops(1024, 1.0);
     let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
-    let t1 = iql_seconds_per_step(1, 1, &ds, steps)?;
-    let tk = iql_seconds_per_step(agents, 1, &ds, steps.div_ceil(agents).max(20))?;
-    let tk2 = iql_seconds_per_step(agents, 2, &ds, steps.div_ceil(agents).max(20))?;
-    let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
-        let handles: Vec<_> = (0..2)
-            .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join()
-                    .map_err(|_| anyhow::anyhow!("bench thread panicked"))?
-            })
-            .collect()
-    })?;
-    let two_core = per_thread.iter().map(|t| 1.0 / t).sum::<f64>();
+    // Three interleaved rounds, medians: this VM's speed drifts by ±20% over a minute.
+    let kn = steps.div_ceil(agents).max(20);
+    let (mut t1s, mut tks, mut tk2s, mut twos) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..3 {
+        t1s.push(iql_seconds_per_step(1, 1, &ds, steps)?);
+        tks.push(iql_seconds_per_step(agents, 1, &ds, kn)?);
+        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn)?);
+        let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
+            let handles: Vec<_> = (0..2)
+                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .map_err(|_| anyhow::anyhow!("bench thread panicked"))?
+                })
+                .collect()
+        })?;
+        twos.push(per_thread.iter().map(|t| 1.0 / t).sum::<f64>());
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (t1, tk, tk2, two_core) = (
+        median(&mut t1s),
+        median(&mut tks),
+        median(&mut tk2s),
+        median(&mut twos),
+    );
     let mut r = String::new();
     writeln!(r, "IQL update at Meta-World sizes: obs {OBS}, act {ACT}, batch 256, 2x256 ReLU, twin Q + V + actor")?;
     writeln!(
         r,
         "machine sgemm (1024^2, 1 thread): {gflops:.1} GFLOP/s; one IQL step = {:.0} MFLOP",
         flops / 1e6
+    )?;
+    writeln!(
+        r,
+        "medians of 3 interleaved rounds; {steps} timed updates per K = 1 run, {kn} per agent for K = {agents}"
     )?;
     writeln!(r)?;
     writeln!(
