@@ -141,3 +141,115 @@ fn the_default_config_is_the_papers() {
     // d = 16, N = 16, H = 32, 100 instances, clipped-Gaussian weights against unweighted.
     insta::assert_json_snapshot!("chain_default_config", ChainExperimentConfig::default());
 }
+
+#[test]
+fn active_strategies_learn_and_never_repeat_a_pair() {
+    use oprl_baselines::ChainStrategy;
+    let config = ChainExperimentConfig {
+        chain: ChainConfig {
+            rows: 6,
+            horizon: 8,
+            feature_dim: 6,
+        },
+        instances: 12,
+        max_queries: 30,
+        reference_queries: 30,
+        arms: vec![WeightScheme::Ones],
+        strategies: vec![ChainStrategy::OPRIDE_VD, ChainStrategy::EXPLORATION],
+        ..ChainExperimentConfig::default()
+    };
+    let r = run_chain_experiment(&config, 0).unwrap();
+    assert_eq!(r.arms.len(), 3);
+    for arm in &r.arms[1..] {
+        assert!(arm.strategy.is_some());
+        assert_eq!(arm.exhausted_instances, 0, "{}", arm.label);
+        // Weighted active queries identify θ well: at most a tenth of the start.
+        assert!(
+            arm.mean[30] < 0.1 * arm.mean[0],
+            "{}: {} -> {}",
+            arm.label,
+            arm.mean[0],
+            arm.mean[30]
+        );
+        assert!(
+            arm.mean[30] < r.arms[0].mean[30],
+            "{} vs unweighted",
+            arm.label
+        );
+    }
+    assert_eq!(r.comparisons.len(), 2);
+    assert!(r.comparisons[1].label.starts_with("Algorithm 2"));
+}
+
+#[test]
+fn exploration_asks_distinct_pairs_from_pevi_greedy_trajectories() {
+    use datasets::PreferenceSet;
+    use offline_rl::ChainFeatures;
+    use pref_model::{LinearRewardConfig, LinearRewardModel};
+    use query_strategy::{
+        run_query_loop, ExplorationConfig, PairwiseExploration, QueryLoopConfig, ScriptedTeacher,
+    };
+    let mdp = ChainMdp::generate(
+        ChainConfig {
+            rows: 5,
+            horizon: 6,
+            feature_dim: 4,
+        },
+        3,
+    )
+    .unwrap();
+    let ds = mdp.dataset().unwrap();
+    let pool = mdp.trajectories();
+    let f = ChainFeatures::new(&mdp);
+    let mut strategy = PairwiseExploration::new(
+        ExplorationConfig::default(),
+        &f,
+        f.dataset_transitions(),
+        &ds,
+    )
+    .unwrap();
+    let mut model = LinearRewardModel::new(LinearRewardConfig::default(), 4, 5).unwrap();
+    let mut labels = PreferenceSet::new();
+    let mut rounds = Vec::new();
+    run_query_loop(
+        &ds,
+        &pool,
+        &mut strategy,
+        &mut ScriptedTeacher::default(),
+        &mut model,
+        &mut labels,
+        &QueryLoopConfig {
+            budget: 15,
+            seed: 1,
+        },
+        |round, _| {
+            rounds.push(round.pair.clone());
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert_eq!(rounds.len(), 15);
+    for (i, a) in rounds.iter().enumerate() {
+        assert_ne!(
+            a.first.segment, a.second.segment,
+            "a trajectory against itself"
+        );
+        for b in &rounds[..i] {
+            assert!(a != b, "pair asked twice");
+        }
+    }
+    let choice = strategy.last_choice().unwrap();
+    assert!(choice.score > 0.0 && choice.distinct_policies >= 1);
+    // Bad construction input is an error naming the field.
+    let err = PairwiseExploration::new(
+        ExplorationConfig {
+            candidates: 1,
+            ..ExplorationConfig::default()
+        },
+        &f,
+        f.dataset_transitions(),
+        &ds,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("candidates"), "{err}");
+}

@@ -296,6 +296,9 @@ fn threads_and_chunked_steps_do_not_change_results() {
     assert_eq!(two.steps_done(), 40);
     let obs = [0.2, 0.4];
     for k in 0..3 {
-        assert_eq!(one.policy(k).act(&obs).unwrap(), two.policy(k).act(&obs).unwrap());
+        assert_eq!(
+            one.policy(k).act(&obs).unwrap(),
+            two.policy(k).act(&obs).unwrap()
+        );
     }
 }

@@ -5,11 +5,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use datasets::{PreferenceSet, SegmentBatch, WeightedSegment};
+use datasets::{OfflineDataset, PreferenceSet, Segment, SegmentBatch, WeightedSegment};
 use envs::{ChainConfig, ChainMdp};
-use pref_model::{LinearRewardConfig, LinearRewardModel, RewardModel};
+use offline_rl::{ChainFeatures, PeviConfig, Truncation};
+use pref_model::{
+    LinearEnsemble, LinearEnsembleConfig, LinearRewardConfig, LinearRewardModel, PreferenceLearner,
+    RewardModel,
+};
 use query_strategy::{
-    run_query_loop, QueryLoopConfig, ScriptedTeacher, UniformStrategy, WeightScheme,
+    run_query_loop, ExplorationConfig, OprideConfig, OprideStrategy, PairwiseExploration,
+    QueryLoopConfig, QueryStrategy, RandomWeights, ScriptedTeacher, UniformStrategy, VdForm,
+    WeightScheme,
 };
 
 use crate::error::{Error, Result};
@@ -35,6 +41,121 @@ pub struct ChainExperimentConfig {
     pub teacher: ScriptedTeacher,
     /// The point of the unweighted curve the weighted arms are measured against (64).
     pub reference_queries: usize,
+    /// Active query strategies compared beside the random arms.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub strategies: Vec<ChainStrategy>,
+}
+
+/// An active query strategy on the chain MDP.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum ChainStrategy {
+    /// OPRIDE's value-difference selection (Eq. 9) over `weightings` random weightings of
+    /// every dataset trajectory, with a linear ensemble of `members` rewards drawn from the
+    /// confidence set (its centre and boundary points).
+    OprideVd {
+        /// Weight distribution of the augmented pool.
+        weights: WeightScheme,
+        /// Weightings per trajectory (`L`).
+        weightings: usize,
+        /// Ensemble members `M`.
+        members: usize,
+    },
+    /// Algorithm 2: PEVI-greedy policies of θ samples from the confidence set, the policy
+    /// and θ pair maximising Eq. 9.
+    Exploration {
+        /// Weights of the queried trajectories.
+        weights: WeightScheme,
+        /// Random weightings per candidate trajectory.
+        weightings: usize,
+        /// θ samples per round.
+        candidates: usize,
+        /// PEVI's bonus scale β.
+        pevi_beta: f64,
+    },
+}
+
+impl ChainStrategy {
+    /// OPRIDE-VD over clipped-Gaussian weighted trajectories, L = 10, M = 5.
+    pub const OPRIDE_VD: ChainStrategy = ChainStrategy::OprideVd {
+        weights: WeightScheme::ClippedGaussian,
+        weightings: 10,
+        members: 5,
+    };
+
+    /// Algorithm 2 with clipped-Gaussian weights, 4 weightings, 8 θ samples, β = 1.
+    pub const EXPLORATION: ChainStrategy = ChainStrategy::Exploration {
+        weights: WeightScheme::ClippedGaussian,
+        weightings: 4,
+        candidates: 8,
+        pevi_beta: 1.0,
+    };
+
+    /// Display name.
+    pub fn label(self) -> String {
+        match self {
+            ChainStrategy::OprideVd { weights, .. } => format!("OPRIDE-VD ({weights})"),
+            ChainStrategy::Exploration { weights, .. } => format!("Algorithm 2 ({weights})"),
+        }
+    }
+
+    /// The weights its queries carry.
+    pub fn weights(self) -> WeightScheme {
+        match self {
+            ChainStrategy::OprideVd { weights, .. }
+            | ChainStrategy::Exploration { weights, .. } => weights,
+        }
+    }
+
+    fn validate(self) -> Result<()> {
+        let fail = |field: &'static str, problem: String| {
+            Err(Error::Config {
+                config: "chain strategy",
+                field,
+                problem,
+            })
+        };
+        match self {
+            ChainStrategy::OprideVd {
+                weightings,
+                members,
+                ..
+            } => {
+                if weightings == 0 {
+                    return fail("weightings", "must be at least 1, found 0".into());
+                }
+                if members < 2 {
+                    return fail(
+                        "members",
+                        format!("VD needs at least 2 members, found {members}"),
+                    );
+                }
+            }
+            ChainStrategy::Exploration {
+                weightings,
+                candidates,
+                pevi_beta,
+                ..
+            } => {
+                if weightings == 0 {
+                    return fail("weightings", "must be at least 1, found 0".into());
+                }
+                if candidates < 2 {
+                    return fail(
+                        "candidates",
+                        format!("must be at least 2, found {candidates}"),
+                    );
+                }
+                if !(pevi_beta >= 0.0 && pevi_beta.is_finite()) {
+                    return fail(
+                        "pevi_beta",
+                        format!("must be finite and >= 0, found {pevi_beta}"),
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ChainExperimentConfig {
@@ -48,6 +169,7 @@ impl Default for ChainExperimentConfig {
             model: LinearRewardConfig::default(),
             teacher: ScriptedTeacher::default(),
             reference_queries: 64,
+            strategies: Vec::new(),
         }
     }
 }
@@ -80,6 +202,9 @@ impl ChainExperimentConfig {
         {
             return Err(fail("arms", format!("lists {} twice", dup.1)));
         }
+        for st in &self.strategies {
+            st.validate()?;
+        }
         if self.reference_queries == 0 || self.reference_queries > self.max_queries {
             return Err(fail(
                 "reference_queries",
@@ -107,6 +232,9 @@ pub fn arm_label(scheme: WeightScheme) -> String {
 pub struct ArmResult {
     /// The arm's weight scheme.
     pub scheme: WeightScheme,
+    /// The active strategy (none: uniformly random pairs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<ChainStrategy>,
     /// Display name.
     pub label: String,
     /// Mean sub-optimality after `q` queries, `q = 0 ..= max_queries`.
@@ -125,6 +253,8 @@ pub struct ArmResult {
 pub struct Comparison {
     /// The weighted arm.
     pub scheme: WeightScheme,
+    /// Its display name.
+    pub label: String,
     /// Unweighted mean sub-optimality at `reference_queries`.
     pub unweighted_at_reference: f64,
     /// This arm's mean sub-optimality at `reference_queries`.
@@ -185,48 +315,144 @@ fn run_instance(config: &ChainExperimentConfig, index: usize) -> Result<Instance
             .map(|row| row.iter().sum::<f64>() / n)
             .sum::<f64>();
 
-    let suboptimality_of = |model: &LinearRewardModel| -> Result<f64> {
+    let suboptimality_of = |model: &dyn RewardModel| -> Result<f64> {
         let r = model.step_rewards(&state_batch)?;
         let estimated = mdp.rewards_from_dataset_layout(&r)?;
         Ok(mdp.suboptimality(&mdp.plan(&estimated)))
     };
+    let arm_run = ArmRun {
+        dataset: &dataset,
+        pool: &pool,
+        config,
+        evaluate: &suboptimality_of,
+    };
 
-    let mut arms = Vec::with_capacity(config.arms.len());
+    let mut arms = Vec::with_capacity(config.arms.len() + config.strategies.len());
     for &scheme in &config.arms {
         let mut model =
             LinearRewardModel::new(config.model.clone(), dataset.obs_dim(), dataset.act_dim())?;
-        let mut curve = Vec::with_capacity(config.max_queries + 1);
-        curve.push(suboptimality_of(&model)?);
-        let mut labels = PreferenceSet::new();
-        let mut accuracy = 1.0;
-        let summary = run_query_loop(
-            &dataset,
-            &pool,
+        arms.push(arm_run.run(
             &mut UniformStrategy::weighted(scheme),
-            &mut config.teacher.clone(),
             &mut model,
-            &mut labels,
-            &QueryLoopConfig {
-                budget: config.max_queries,
-                seed: arm_seed(instance_seed, scheme),
-            },
-            |round, model| {
-                if let Some(fit) = &round.fit {
-                    accuracy = fit.accuracy;
-                }
-                curve.push(suboptimality_of(model)?);
-                Ok(())
-            },
-        )?;
-        let last = curve.last().copied().unwrap_or(0.0);
-        curve.resize(config.max_queries + 1, last);
-        arms.push((curve, summary.exhausted, accuracy));
+            arm_seed(instance_seed, scheme),
+        )?);
+    }
+    for (i, &st) in config.strategies.iter().enumerate() {
+        let seed = derive(instance_seed, 100 + i as u64);
+        arms.push(match st {
+            ChainStrategy::OprideVd {
+                weights,
+                weightings,
+                members,
+            } => {
+                let mut strategy = OprideStrategy::new(OprideConfig {
+                    random_weights: Some(RandomWeights {
+                        scheme: weights,
+                        per_segment: weightings,
+                        pool_size: pool.len() * weightings,
+                    }),
+                    optimism: None,
+                    value_difference: Some(VdForm::Eq9),
+                })?;
+                let mut model = LinearEnsemble::new(
+                    LinearEnsembleConfig {
+                        linear: config.model.clone(),
+                        members,
+                        seed,
+                        ..LinearEnsembleConfig::default()
+                    },
+                    dataset.obs_dim(),
+                    dataset.act_dim(),
+                )?;
+                // The ensemble needs a fit before the first round (0 labels: the prior).
+                model.fit(&dataset, &PreferenceSet::new())?;
+                arm_run.run(&mut strategy, &mut model, seed)?
+            }
+            ChainStrategy::Exploration {
+                weights,
+                weightings,
+                candidates,
+                pevi_beta,
+            } => {
+                let features = ChainFeatures::new(&mdp);
+                let mut strategy = PairwiseExploration::new(
+                    ExplorationConfig {
+                        linear: config.model.clone(),
+                        candidates,
+                        weights,
+                        weightings,
+                        pevi: PeviConfig {
+                            lambda: 1.0,
+                            beta: pevi_beta,
+                            truncation: Truncation::None,
+                        },
+                        ..ExplorationConfig::default()
+                    },
+                    &features,
+                    features.dataset_transitions(),
+                    &dataset,
+                )?;
+                let mut model = LinearRewardModel::new(
+                    config.model.clone(),
+                    dataset.obs_dim(),
+                    dataset.act_dim(),
+                )?;
+                arm_run.run(&mut strategy, &mut model, seed)?
+            }
+        });
     }
     Ok(InstanceResult {
         optimal_value,
         random_suboptimality: optimal_value - random_value,
         arms,
     })
+}
+
+/// What every arm of one instance shares: data, pool, config and the evaluation.
+struct ArmRun<'a> {
+    dataset: &'a OfflineDataset,
+    pool: &'a [Segment],
+    config: &'a ChainExperimentConfig,
+    evaluate: &'a dyn Fn(&dyn RewardModel) -> Result<f64>,
+}
+
+impl ArmRun<'_> {
+    /// The query loop of one arm: its sub-optimality curve, whether the pool ran out, the
+    /// final fit accuracy.
+    fn run<M: PreferenceLearner>(
+        &self,
+        strategy: &mut dyn QueryStrategy,
+        model: &mut M,
+        seed: u64,
+    ) -> Result<(Vec<f64>, bool, f64)> {
+        let config = self.config;
+        let mut curve = Vec::with_capacity(config.max_queries + 1);
+        curve.push((self.evaluate)(&*model)?);
+        let mut labels = PreferenceSet::new();
+        let mut accuracy = 1.0;
+        let summary = run_query_loop(
+            self.dataset,
+            self.pool,
+            strategy,
+            &mut config.teacher.clone(),
+            model,
+            &mut labels,
+            &QueryLoopConfig {
+                budget: config.max_queries,
+                seed,
+            },
+            |round, model| {
+                if let Some(fit) = &round.fit {
+                    accuracy = fit.accuracy;
+                }
+                curve.push((self.evaluate)(model)?);
+                Ok(())
+            },
+        )?;
+        let last = curve.last().copied().unwrap_or(0.0);
+        curve.resize(config.max_queries + 1, last);
+        Ok((curve, summary.exhausted, accuracy))
+    }
 }
 
 fn mean_and_stderr(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
@@ -248,17 +474,23 @@ pub fn run_chain_experiment(
     config.validate()?;
     let instances = parallel_map(config.instances, threads, |i| run_instance(config, i))?;
     let n = instances.len() as f64;
-    let arms: Vec<ArmResult> = config
+    let specs: Vec<(WeightScheme, Option<ChainStrategy>)> = config
         .arms
         .iter()
+        .map(|&s| (s, None))
+        .chain(config.strategies.iter().map(|&st| (st.weights(), Some(st))))
+        .collect();
+    let arms: Vec<ArmResult> = specs
+        .iter()
         .enumerate()
-        .map(|(a, &scheme)| {
+        .map(|(a, &(scheme, strategy))| {
             let (mean, stderr) = (0..=config.max_queries)
                 .map(|q| mean_and_stderr(instances.iter().map(|inst| inst.arms[a].0[q])))
                 .unzip();
             ArmResult {
                 scheme,
-                label: arm_label(scheme),
+                strategy,
+                label: strategy.map_or_else(|| arm_label(scheme), ChainStrategy::label),
                 mean,
                 stderr,
                 exhausted_instances: instances.iter().filter(|inst| inst.arms[a].1).count(),
@@ -281,16 +513,18 @@ pub fn run_chain_experiment(
 }
 
 fn compare(arms: &[ArmResult], reference: usize) -> Vec<Comparison> {
-    let Some(base) = arms.iter().find(|a| a.scheme.is_unweighted()) else {
+    let is_base = |a: &ArmResult| a.scheme.is_unweighted() && a.strategy.is_none();
+    let Some(base) = arms.iter().find(|a| is_base(a)) else {
         return Vec::new();
     };
     let target = base.mean[reference];
     arms.iter()
-        .filter(|a| !a.scheme.is_unweighted())
+        .filter(|a| !is_base(a))
         .map(|a| {
             let queries_to_match = a.mean.iter().position(|&m| m <= target);
             Comparison {
                 scheme: a.scheme,
+                label: a.label.clone(),
                 unweighted_at_reference: target,
                 weighted_at_reference: a.mean[reference],
                 queries_to_match,
@@ -320,16 +554,20 @@ pub enum ChainFigure {
     /// Fig. 10b: every weight scheme.
     #[serde(rename = "10b")]
     Fig10b,
+    /// Principled exploration: OPRIDE-VD and Algorithm 2 beside the random arms.
+    #[serde(rename = "explore")]
+    Explore,
 }
 
 impl ChainFigure {
     /// Every figure, in paper order.
-    pub const ALL: [ChainFigure; 5] = [
+    pub const ALL: [ChainFigure; 6] = [
         ChainFigure::Fig2d,
         ChainFigure::Fig7a,
         ChainFigure::Fig7b,
         ChainFigure::Fig10a,
         ChainFigure::Fig10b,
+        ChainFigure::Explore,
     ];
 
     /// The paper's name, e.g. `2d`.
@@ -340,6 +578,7 @@ impl ChainFigure {
             ChainFigure::Fig7b => "7b",
             ChainFigure::Fig10a => "10a",
             ChainFigure::Fig10b => "10b",
+            ChainFigure::Explore => "explore",
         }
     }
 
@@ -351,6 +590,9 @@ impl ChainFigure {
             ChainFigure::Fig7b => "Fig. 7b: varying the number of trajectories N",
             ChainFigure::Fig10a => "Fig. 10a: clipped vs unclipped Gaussian weights",
             ChainFigure::Fig10b => "Fig. 10b: weight distributions",
+            ChainFigure::Explore => {
+                "Principled exploration: OPRIDE-VD and Algorithm 2 vs random queries"
+            }
         }
     }
 
@@ -361,6 +603,7 @@ impl ChainFigure {
         let with = |chain: ChainConfig, arms: Vec<WeightScheme>| ChainExperimentConfig {
             chain,
             arms,
+            strategies: Vec::new(),
             ..base.clone()
         };
         let both = vec![Ones, ClippedGaussian];
@@ -398,6 +641,13 @@ impl ChainFigure {
                     vec![Ones, ClippedGaussian, Gaussian, Uniform, Rademacher],
                 ),
             )],
+            ChainFigure::Explore => vec![(
+                chain_label(base.chain),
+                ChainExperimentConfig {
+                    strategies: vec![ChainStrategy::OPRIDE_VD, ChainStrategy::EXPLORATION],
+                    ..with(base.chain, both)
+                },
+            )],
         }
     }
 }
@@ -410,7 +660,11 @@ impl std::str::FromStr for ChainFigure {
             .into_iter()
             .find(|f| f.id().eq_ignore_ascii_case(s))
             .ok_or_else(|| {
-                format!("unknown chain figure {s:?}; expected one of 2d, 7a, 7b, 10a, 10b")
+                let ids: Vec<&str> = ChainFigure::ALL.iter().map(|f| f.id()).collect();
+                format!(
+                    "unknown chain figure {s:?}; expected one of {}",
+                    ids.join(", ")
+                )
             })
     }
 }

@@ -11,6 +11,6 @@ pub mod seeds;
 
 pub use chain::{
     run_chain_experiment, run_chain_figure, ArmResult, ChainExperimentConfig, ChainFigure,
-    ChainResults, Comparison, FigureResults, Panel,
+    ChainResults, ChainStrategy, Comparison, FigureResults, Panel,
 };
 pub use error::{Error, Result};

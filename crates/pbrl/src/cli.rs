@@ -91,6 +91,9 @@ pub enum FigureChoice {
     /// Fig. 10b: every weight scheme.
     #[value(name = "10b")]
     Fig10b,
+    /// Principled exploration: OPRIDE-VD and Algorithm 2 beside random queries.
+    #[value(name = "explore")]
+    Explore,
     /// All of them.
     All,
 }
@@ -103,6 +106,7 @@ impl FigureChoice {
             FigureChoice::Fig7b => vec![ChainFigure::Fig7b],
             FigureChoice::Fig10a => vec![ChainFigure::Fig10a],
             FigureChoice::Fig10b => vec![ChainFigure::Fig10b],
+            FigureChoice::Explore => vec![ChainFigure::Explore],
             FigureChoice::All => ChainFigure::ALL.to_vec(),
         }
     }

@@ -70,10 +70,10 @@ pub fn markdown(fig: &FigureResults) -> String {
         .flat_map(|p| p.results.comparisons.iter().map(move |c| (p, c)))
         .collect();
     if !comparisons.is_empty() {
-        let _ = writeln!(s, "\n## Weighted against unweighted queries\n");
+        let _ = writeln!(s, "\n## Against unweighted random queries\n");
         let _ = writeln!(
             s,
-            "| panel | weights | unweighted at q = ref | weighted at q = ref | queries to match | fewer queries |"
+            "| panel | arm | unweighted at q = ref | arm at q = ref | queries to match | fewer queries |"
         );
         let _ = writeln!(s, "|---|---|---|---|---|---|");
         for (p, c) in comparisons {
@@ -82,7 +82,7 @@ pub fn markdown(fig: &FigureResults) -> String {
                 s,
                 "| {} | {} | {:.3} (ref = {reference}) | {:.3} | {} | {} |",
                 p.label,
-                c.scheme,
+                c.label,
                 c.unweighted_at_reference,
                 c.weighted_at_reference,
                 c.queries_to_match

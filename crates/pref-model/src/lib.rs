@@ -9,6 +9,7 @@
 pub mod bradley_terry;
 pub mod error;
 pub mod linear;
+pub mod linear_ensemble;
 pub mod mlp;
 pub mod model;
 pub mod neural;
@@ -20,6 +21,7 @@ pub use error::{Error, Result};
 pub use linear::{
     confidence_radius, ConfidenceSet, LinearInputs, LinearRewardConfig, LinearRewardModel,
 };
+pub use linear_ensemble::{LinearEnsemble, LinearEnsembleConfig};
 pub use mlp::{Activation, MlpConfig, MlpNet, MlpRewardModel};
 pub use model::{
     member_preference_probabilities, preference_probabilities, score_items, EnsembleLearner,

@@ -138,6 +138,37 @@ impl LinearRewardModel {
         }
     }
 
+    /// The reward `θᵀx_t` of every transition of `dataset`, in dataset order.
+    pub fn transition_rewards(&self, dataset: &OfflineDataset) -> Result<Vec<f64>> {
+        if dataset.obs_dim() != self.obs_dim || dataset.act_dim() != self.act_dim {
+            return Err(Error::Shape {
+                what: "dataset for linear rewards",
+                expected: format!("obs_dim {}, act_dim {}", self.obs_dim, self.act_dim),
+                found: format!(
+                    "obs_dim {}, act_dim {}",
+                    dataset.obs_dim(),
+                    dataset.act_dim()
+                ),
+            });
+        }
+        let cols = dataset.columns();
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        Ok((0..dataset.len())
+            .map(|t| {
+                let obs = cols.observations[t * od..(t + 1) * od].iter();
+                let x: Box<dyn Iterator<Item = &f32>> = match self.config.inputs {
+                    LinearInputs::Observation => Box::new(obs),
+                    LinearInputs::ObservationAction => {
+                        Box::new(obs.chain(&cols.actions[t * ad..(t + 1) * ad]))
+                    }
+                };
+                x.zip(self.theta.iter())
+                    .map(|(&v, w)| f64::from(v) * w)
+                    .sum()
+            })
+            .collect())
+    }
+
     /// Weighted feature sums `φ(w, τ) = Σ_h w_h x_h`, one column per item.
     pub fn trajectory_features(&self, batch: &SegmentBatch) -> Result<DMatrix<f64>> {
         check_batch(self, batch)?;

@@ -11,6 +11,7 @@
 
 pub mod disagreement;
 pub mod error;
+pub mod exploration;
 pub mod human;
 pub mod opride;
 pub mod oprl;
@@ -22,6 +23,7 @@ pub mod weights;
 
 pub use disagreement::{Disagreement, DisagreementStrategy};
 pub use error::{Error, Result};
+pub use exploration::{ExplorationChoice, ExplorationConfig, PairwiseExploration};
 pub use human::HumanTeacher;
 pub use opride::{
     selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
