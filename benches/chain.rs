@@ -26,6 +26,7 @@ pub fn bench(c: &mut Criterion) {
         &QueryLoopConfig {
             budget: 64,
             seed: 1,
+            ..QueryLoopConfig::default()
         },
         |_, _| Ok(()),
     )

@@ -221,6 +221,7 @@ fn exploration_asks_distinct_pairs_from_pevi_greedy_trajectories() {
         &QueryLoopConfig {
             budget: 15,
             seed: 1,
+            ..QueryLoopConfig::default()
         },
         |round, _| {
             rounds.push(round.pair.clone());

@@ -440,6 +440,7 @@ impl ArmRun<'_> {
             &QueryLoopConfig {
                 budget: config.max_queries,
                 seed,
+                ..QueryLoopConfig::default()
             },
             |round, model| {
                 if let Some(fit) = &round.fit {

@@ -98,6 +98,19 @@ pub trait PreferenceLearner: RewardModel {
     /// Fits the model to all labels in `labels` (whose segments index into `dataset`),
     /// starting from the current parameters.
     fn fit(&mut self, dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<FitReport>;
+
+    /// Sets the optimiser steps of the following fits. Returns `false` for models that train
+    /// to convergence and have no step budget (the linear model's Newton fit), which keep
+    /// their behaviour.
+    fn set_training_steps(&mut self, _steps: usize) -> bool {
+        false
+    }
+
+    /// Re-initialises the parameters exactly as at construction, so that the next fit starts
+    /// cold. Returns `false` for models whose fit does not depend on its start (convex fits).
+    fn reinitialize(&mut self) -> Result<bool> {
+        Ok(false)
+    }
 }
 
 /// A reward model made of `M` members (an ensemble; a single model is `M = 1`).

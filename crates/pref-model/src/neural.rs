@@ -637,6 +637,21 @@ impl<N: MemberNet> PreferenceLearner for NeuralRewardModel<N> {
     fn fit(&mut self, dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<FitReport> {
         self.fit_weighted(dataset, labels, None)
     }
+
+    fn set_training_steps(&mut self, steps: usize) -> bool {
+        self.config.train.steps = steps.max(1);
+        true
+    }
+
+    fn reinitialize(&mut self) -> Result<bool> {
+        *self = Self::on_device(
+            self.config.clone(),
+            self.obs_dim,
+            self.act_dim,
+            self.device.clone(),
+        )?;
+        Ok(true)
+    }
 }
 
 impl<N: MemberNet> EnsembleLearner for NeuralRewardModel<N> {

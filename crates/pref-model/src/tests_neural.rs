@@ -303,6 +303,31 @@ fn training_is_reproducible_for_a_seed() {
     assert_eq!(run(), run());
 }
 
+#[test]
+fn reinitialize_restores_the_initial_weights_and_the_step_budget_is_settable() {
+    let ds = planted_with(3, 10, 5, 25, nonlinear);
+    let set = labels_with(&ds, 20, 5, 26, true, false);
+    let fresh = MlpRewardModel::new(mlp(2, 15, 27), 3, 1).unwrap();
+    let mut m = MlpRewardModel::new(mlp(2, 15, 27), 3, 1).unwrap();
+    assert!(m.set_training_steps(5));
+    assert_eq!(m.config().train.steps, 5);
+    let report = m.fit(&ds, &set).unwrap();
+    assert_eq!(report.iterations, 5);
+    let batch = all_steps(&ds);
+    assert_ne!(
+        m.member_step_rewards(&batch).unwrap(),
+        fresh.member_step_rewards(&batch).unwrap()
+    );
+    assert!(m.reinitialize().unwrap());
+    assert_eq!(
+        m.member_step_rewards(&batch).unwrap(),
+        fresh.member_step_rewards(&batch).unwrap()
+    );
+    // The linear model has no step budget and a convex fit.
+    let mut lin = crate::LinearRewardModel::new(Default::default(), 3, 1).unwrap();
+    assert!(!lin.set_training_steps(5) && !lin.reinitialize().unwrap());
+}
+
 fn pt(members: usize, steps: usize, seed: u64) -> NeuralConfig<crate::TransformerConfig> {
     NeuralConfig {
         net: crate::TransformerConfig {

@@ -55,6 +55,9 @@ pub struct DisagreementStrategy {
     pub candidates: usize,
     /// Weights of the candidate items (`ones`: unweighted, as OPRL).
     pub scheme: WeightScheme,
+    /// The last chosen pair's score (not configuration).
+    #[serde(skip)]
+    pub last_score: Option<f64>,
 }
 
 impl Default for DisagreementStrategy {
@@ -63,6 +66,7 @@ impl Default for DisagreementStrategy {
             measure: Disagreement::Variance,
             candidates: 1000,
             scheme: WeightScheme::Ones,
+            last_score: None,
         }
     }
 }
@@ -73,6 +77,10 @@ impl QueryStrategy for DisagreementStrategy {
             Disagreement::Variance => "disagreement:variance".into(),
             Disagreement::InformationGain => "disagreement:information_gain".into(),
         }
+    }
+
+    fn last_score(&self) -> Option<f64> {
+        self.last_score
     }
 
     fn select(
@@ -137,6 +145,7 @@ impl QueryStrategy for DisagreementStrategy {
             candidates = pairs.len(),
             "disagreement choice"
         );
+        self.last_score = Some(scores[best]);
         Ok(Some(pairs.swap_remove(best)))
     }
 }

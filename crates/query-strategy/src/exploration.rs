@@ -153,6 +153,10 @@ impl QueryStrategy for PairwiseExploration {
         format!("linear-exploration:{}", self.config.weights)
     }
 
+    fn last_score(&self) -> Option<f64> {
+        self.last.as_ref().map(|c| c.score)
+    }
+
     fn select(
         &mut self,
         ctx: &QueryContext<'_>,

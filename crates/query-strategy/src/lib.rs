@@ -32,6 +32,7 @@ pub use opride::{
 pub use oprl::{run_oprl, OprlSchedule};
 pub use query_loop::{
     run_query_loop, run_query_loop_journaled, QueryLoopConfig, QueryLoopSummary, QueryRound,
+    RetrainSchedule,
 };
 pub use simulated::SimulatedTeacher;
 pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};

@@ -311,6 +311,10 @@ impl QueryStrategy for OprideStrategy {
         format!("opride:{}", parts.join(" "))
     }
 
+    fn last_score(&self) -> Option<f64> {
+        self.last.map(|c| c.score)
+    }
+
     fn select(
         &mut self,
         ctx: &QueryContext<'_>,

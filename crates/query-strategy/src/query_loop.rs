@@ -12,7 +12,47 @@ use crate::error::{Error, Result};
 use crate::strategy::{QueryContext, QueryStrategy};
 use crate::teacher::{Answer, Teacher};
 
-/// Budget and seed of one query loop.
+/// How much the reward model trains after each answer (Appendix H: 10 000 × c steps before
+/// the c-th query).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum RetrainSchedule {
+    /// Keep the step count the model was configured with.
+    ModelDefault,
+    /// `steps_per_label × c` steps for the fit on `c` labels.
+    PerLabel {
+        /// Steps per label so far.
+        steps_per_label: usize,
+    },
+}
+
+impl RetrainSchedule {
+    /// The paper's schedule: 10 000 steps per label.
+    pub const PAPER: RetrainSchedule = RetrainSchedule::PerLabel {
+        steps_per_label: 10_000,
+    };
+
+    /// The CPU-scale schedule (the default): 200 steps per label.
+    pub const CPU: RetrainSchedule = RetrainSchedule::PerLabel {
+        steps_per_label: 200,
+    };
+
+    /// Steps for the fit on `labels` labels (`None`: the model's own setting).
+    pub fn steps(self, labels: usize) -> Option<usize> {
+        match self {
+            RetrainSchedule::ModelDefault => None,
+            RetrainSchedule::PerLabel { steps_per_label } => Some(steps_per_label * labels.max(1)),
+        }
+    }
+}
+
+impl Default for RetrainSchedule {
+    fn default() -> Self {
+        Self::CPU
+    }
+}
+
+/// Budget, seed and retraining of one query loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct QueryLoopConfig {
@@ -20,6 +60,10 @@ pub struct QueryLoopConfig {
     pub budget: usize,
     /// Seed of the loop's random stream (strategy and teacher draws).
     pub seed: u64,
+    /// Training steps of each refit (models with a step budget only).
+    pub retrain: RetrainSchedule,
+    /// Continue each refit from the current weights (true) or re-initialise first.
+    pub warm_start: bool,
 }
 
 impl Default for QueryLoopConfig {
@@ -27,6 +71,8 @@ impl Default for QueryLoopConfig {
         Self {
             budget: 10,
             seed: 0,
+            retrain: RetrainSchedule::default(),
+            warm_start: true,
         }
     }
 }
@@ -142,13 +188,24 @@ where
                 }
                 labels.push(record)?;
                 summary.labelled += 1;
+                if let Some(steps) = config.retrain.steps(labels.len()) {
+                    model.set_training_steps(steps);
+                }
+                if !config.warm_start {
+                    model.reinitialize()?;
+                }
                 Some(model.fit(dataset, labels)?)
             }
         };
-        tracing::debug!(
+        tracing::info!(
             round,
+            first = %pair.first.segment,
+            second = %pair.second.segment,
+            score = strategy.last_score(),
             ?answer,
+            accuracy = fit.as_ref().map(|f| f.accuracy),
             loss = fit.as_ref().map(|f| f.loss),
+            labels = labels.len(),
             "query round"
         );
         let event = QueryRound {

@@ -34,6 +34,12 @@ pub trait QueryStrategy {
         ctx: &QueryContext<'_>,
         rng: &mut StdRng,
     ) -> Result<Option<PreferencePair>>;
+
+    /// The score of the last chosen pair under the strategy's criterion (value difference,
+    /// disagreement, Eq. 9), for the round's log; `None` for strategies without one.
+    fn last_score(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// True when `pair` (in either order) is among `asked`.

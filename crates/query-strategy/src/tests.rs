@@ -247,6 +247,8 @@ fn query_loop_records_provenance_retrains_and_stops_when_exhausted() {
         &QueryLoopConfig {
             budget: 10,
             seed: 5,
+            retrain: crate::RetrainSchedule::ModelDefault,
+            ..QueryLoopConfig::default()
         },
         |round, model| {
             seen.push((round.round, round.fit.clone(), model.theta()[0]));
@@ -289,6 +291,8 @@ fn query_loop_records_provenance_retrains_and_stops_when_exhausted() {
         &QueryLoopConfig {
             budget: 10,
             seed: 5,
+            retrain: crate::RetrainSchedule::ModelDefault,
+            ..QueryLoopConfig::default()
         },
         |_, _| Ok(()),
     )
@@ -313,6 +317,8 @@ fn weighted_queries_teach_the_model_the_sign_of_the_reward() {
         &QueryLoopConfig {
             budget: 20,
             seed: 3,
+            retrain: crate::RetrainSchedule::ModelDefault,
+            ..QueryLoopConfig::default()
         },
         |_, _| Ok(()),
     )
@@ -324,5 +330,86 @@ fn weighted_queries_teach_the_model_the_sign_of_the_reward() {
     assert!(
         r[3] > r[0],
         "learned rewards increase with the true reward: {r:?}"
+    );
+}
+
+/// A linear learner that records how the loop drives its training budget.
+struct Recording {
+    inner: LinearRewardModel,
+    steps: Vec<usize>,
+    reinits: usize,
+}
+
+impl RewardModel for Recording {
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.inner.act_dim()
+    }
+    fn step_rewards(&self, batch: &datasets::SegmentBatch) -> pref_model::Result<Vec<f32>> {
+        self.inner.step_rewards(batch)
+    }
+}
+
+impl pref_model::PreferenceLearner for Recording {
+    fn fit(
+        &mut self,
+        dataset: &OfflineDataset,
+        labels: &PreferenceSet,
+    ) -> pref_model::Result<pref_model::FitReport> {
+        self.inner.fit(dataset, labels)
+    }
+    fn set_training_steps(&mut self, steps: usize) -> bool {
+        self.steps.push(steps);
+        true
+    }
+    fn reinitialize(&mut self) -> pref_model::Result<bool> {
+        self.reinits += 1;
+        Ok(true)
+    }
+}
+
+#[test]
+fn the_retrain_schedule_scales_with_the_labels_and_cold_starts_on_request() {
+    let ds = dataset(5, 3);
+    let pool = whole_episodes(&ds);
+    for (retrain, warm, want_steps, want_reinits) in [
+        (
+            crate::RetrainSchedule::PerLabel { steps_per_label: 7 },
+            true,
+            vec![7, 14, 21, 28],
+            0,
+        ),
+        (crate::RetrainSchedule::ModelDefault, false, vec![], 4),
+    ] {
+        let mut model = Recording {
+            inner: LinearRewardModel::new(LinearRewardConfig::default(), 1, 1).unwrap(),
+            steps: Vec::new(),
+            reinits: 0,
+        };
+        run_query_loop(
+            &ds,
+            &pool,
+            &mut UniformStrategy::unweighted(),
+            &mut ScriptedTeacher::default(),
+            &mut model,
+            &mut PreferenceSet::new(),
+            &QueryLoopConfig {
+                budget: 4,
+                seed: 2,
+                retrain,
+                warm_start: warm,
+            },
+            |_, _| Ok(()),
+        )
+        .unwrap();
+        assert_eq!(model.steps, want_steps);
+        assert_eq!(model.reinits, want_reinits);
+    }
+    assert_eq!(crate::RetrainSchedule::PAPER.steps(3), Some(30_000));
+    assert_eq!(
+        QueryLoopConfig::default().retrain,
+        crate::RetrainSchedule::CPU
     );
 }

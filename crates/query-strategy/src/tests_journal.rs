@@ -68,7 +68,12 @@ fn label(path: &Path, budget: usize) -> usize {
         &mut model,
         &mut labels,
         Some(&mut journal),
-        &QueryLoopConfig { budget, seed: 1 },
+        &QueryLoopConfig {
+            budget,
+            seed: 1,
+            retrain: crate::RetrainSchedule::ModelDefault,
+            ..QueryLoopConfig::default()
+        },
         |_, _| Ok(()),
     )
     .unwrap();

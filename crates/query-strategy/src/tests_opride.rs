@@ -175,6 +175,8 @@ fn opride_never_asks_a_pair_twice_and_uses_the_ensemble() {
             &QueryLoopConfig {
                 budget: 12,
                 seed: 4,
+                retrain: crate::RetrainSchedule::ModelDefault,
+                ..QueryLoopConfig::default()
             },
             |round, _| {
                 pairs.push(round.pair.clone());
@@ -219,7 +221,12 @@ fn vd_without_an_ensemble_is_a_clear_error() {
         &mut ScriptedTeacher::default(),
         &mut model,
         &mut PreferenceSet::new(),
-        &QueryLoopConfig { budget: 1, seed: 0 },
+        &QueryLoopConfig {
+            budget: 1,
+            seed: 0,
+            retrain: crate::RetrainSchedule::ModelDefault,
+            ..QueryLoopConfig::default()
+        },
         |_, _| Ok(()),
     )
     .unwrap_err()
@@ -351,6 +358,8 @@ fn disagreement_scores_and_picks_the_contested_pair() {
             &QueryLoopConfig {
                 budget: 8,
                 seed: 10,
+                retrain: crate::RetrainSchedule::ModelDefault,
+                ..QueryLoopConfig::default()
             },
             |r, _| {
                 pairs.push(r.pair.clone());
