@@ -124,6 +124,19 @@ impl IqlConfig {
         }
     }
 
+    /// The native point maze: the AntMaze setting with the sparse reward shifted to
+    /// `r − 1` (the episode-return range of the true reward is 1). Measured on the u-maze:
+    /// with the unshifted 0/1 reward IQL scores 0 where the shifted one scores 100.
+    pub fn maze() -> Self {
+        Self {
+            return_range: ReturnRangeParams {
+                scale: 1.0,
+                shift: -1.0,
+            },
+            ..Self::antmaze()
+        }
+    }
+
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         let fail = |field: &'static str, problem: String| {

@@ -1,0 +1,250 @@
+//! The evaluation harness: `N` seeded episodes of a [`Policy`] in an [`Env`], spread over
+//! the cores, with the benchmark's score (success rate × 100 for Meta-World and the mazes,
+//! D4RL-normalised returns where reference scores exist).
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::env::Env;
+use crate::error::{Error, Result};
+use crate::policy::Policy;
+
+/// How a policy is evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Episodes (50 for Meta-World, 100 for AntMaze in the paper's protocol).
+    pub episodes: usize,
+    /// Episode `i` resets with seed `seed + i`.
+    pub seed: u64,
+    /// Worker threads (0: one per core). Results do not depend on it.
+    pub threads: usize,
+    /// Deterministic actions (the policy's mode) instead of sampled ones.
+    pub deterministic: bool,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 50,
+            seed: 1_000_000,
+            threads: 0,
+            deterministic: true,
+        }
+    }
+}
+
+/// One evaluation episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps taken.
+    pub length: usize,
+    /// Success at any step (the official Meta-World measure).
+    pub success: bool,
+}
+
+/// The outcome of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Every episode, in seed order.
+    pub episodes: Vec<EpisodeResult>,
+    /// Mean return.
+    pub mean_return: f64,
+    /// Standard deviation of the return.
+    pub std_return: f64,
+    /// Fraction of successful episodes.
+    pub success_rate: f64,
+    /// Success rate × 100 (the Meta-World and AntMaze score).
+    pub score: f64,
+    /// Mean episode length.
+    pub mean_length: f64,
+    /// Wall time.
+    pub seconds: f64,
+}
+
+/// Runs one episode.
+pub fn run_episode(
+    env: &mut dyn Env,
+    policy: &dyn Policy,
+    seed: u64,
+    deterministic: bool,
+) -> Result<EpisodeResult> {
+    let mut obs = env.reset(seed)?;
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x243f_6a88_85a3_08d3);
+    let mut out = EpisodeResult {
+        episode_return: 0.0,
+        length: 0,
+        success: false,
+    };
+    for _ in 0..env.max_episode_steps() {
+        let action = if deterministic {
+            policy.act(&obs)?
+        } else {
+            policy.sample(&obs, &mut rng)?
+        };
+        let step = env.step(&action)?;
+        out.episode_return += f64::from(step.reward);
+        out.length += 1;
+        out.success |= step.success;
+        obs = step.observation;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// Evaluates `policy` on environments made by `make_env` (one per worker thread).
+pub fn evaluate<E, F>(
+    make_env: F,
+    policy: &(dyn Policy + Sync),
+    config: &EvalConfig,
+) -> Result<EvalReport>
+where
+    E: Env,
+    F: Fn() -> Result<E> + Sync,
+{
+    if config.episodes == 0 {
+        return Err(Error::Config {
+            config: "evaluation",
+            field: "episodes",
+            problem: "must be at least 1, found 0".into(),
+        });
+    }
+    let start = Instant::now();
+    let threads = if config.threads == 0 {
+        std::thread::available_parallelism().map_or(1, usize::from)
+    } else {
+        config.threads
+    }
+    .clamp(1, config.episodes);
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<EpisodeResult>>>> =
+        (0..config.episodes).map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                let mut env = match make_env() {
+                    Ok(e) => e,
+                    Err(e) => {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if let Some(slot) = slots.get(i) {
+                            *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(Err(e));
+                        }
+                        return;
+                    }
+                };
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= config.episodes {
+                        break;
+                    }
+                    let r = run_episode(
+                        &mut env,
+                        policy,
+                        config.seed + i as u64,
+                        config.deterministic,
+                    );
+                    *slots[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+                }
+            });
+        }
+    });
+    let episodes = slots
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| {
+            s.into_inner()
+                .unwrap_or_else(|p| p.into_inner())
+                .unwrap_or_else(|| {
+                    Err(Error::Config {
+                        config: "evaluation",
+                        field: "episodes",
+                        problem: format!(
+                            "episode {i} did not run (an environment failed to start)"
+                        ),
+                    })
+                })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let n = episodes.len() as f64;
+    let mean_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / n;
+    let var = episodes
+        .iter()
+        .map(|e| (e.episode_return - mean_return).powi(2))
+        .sum::<f64>()
+        / n;
+    let success_rate = episodes.iter().filter(|e| e.success).count() as f64 / n;
+    Ok(EvalReport {
+        mean_length: episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,
+        episodes,
+        mean_return,
+        std_return: var.sqrt(),
+        success_rate,
+        score: 100.0 * success_rate,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// D4RL's reference returns `(random, expert)` for its normalised score, by dataset name.
+pub fn d4rl_reference(name: &str) -> Option<(f64, f64)> {
+    Some(match name {
+        "maze2d-umaze-v1" => (23.85, 161.86),
+        "maze2d-medium-v1" => (13.13, 277.39),
+        "maze2d-large-v1" => (6.7, 273.99),
+        n if n.starts_with("antmaze-") => (0.0, 1.0),
+        _ => return None,
+    })
+}
+
+/// `100 · (return − random) / (expert − random)` for a D4RL dataset name.
+pub fn d4rl_normalized_score(name: &str, episode_return: f64) -> Option<f64> {
+    d4rl_reference(name).map(|(lo, hi)| 100.0 * (episode_return - lo) / (hi - lo))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maze::{MazeConfig, PointMaze, WaypointController};
+
+    #[test]
+    fn the_expert_scores_100_and_results_do_not_depend_on_threads() {
+        let make = || PointMaze::new(MazeConfig::default());
+        let expert = WaypointController::to_goal(make().unwrap().map().clone());
+        let cfg = EvalConfig {
+            episodes: 12,
+            threads: 1,
+            ..EvalConfig::default()
+        };
+        let one = evaluate(make, &expert, &cfg).unwrap();
+        assert_eq!(one.score, 100.0);
+        assert!(one.mean_length < 40.0, "{}", one.mean_length);
+        let two = evaluate(
+            make,
+            &expert,
+            &EvalConfig {
+                threads: 2,
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!(one.episodes, two.episodes);
+        let err = evaluate(make, &expert, &EvalConfig { episodes: 0, ..cfg }).unwrap_err();
+        assert!(err.to_string().contains("episodes"));
+    }
+
+    #[test]
+    fn d4rl_scores_normalise_by_the_reference_returns() {
+        assert_eq!(d4rl_normalized_score("antmaze-umaze-v2", 1.0), Some(100.0));
+        let s = d4rl_normalized_score("maze2d-umaze-v1", 161.86).unwrap();
+        assert!((s - 100.0).abs() < 1e-9);
+        assert_eq!(d4rl_normalized_score("unknown", 1.0), None);
+    }
+}
