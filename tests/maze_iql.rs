@@ -1,5 +1,5 @@
 //! IQL on the native point maze, end to end: generate data with the noisy waypoint
-//! controller, train IQL on the true sparse reward (AntMaze-style r − 1), evaluate with the
+//! controller, train IQL on the true sparse reward, evaluate with the
 //! harness.
 #![allow(clippy::unwrap_used)]
 
@@ -48,14 +48,14 @@ fn score(config: IqlConfig, steps: u64) -> f64 {
 
 #[test]
 fn iql_solves_the_umaze_from_mixed_data_where_behaviour_cloning_does_not() {
-    let iql = score(IqlConfig::maze(), 4000);
+    let iql = score(IqlConfig::maze(), 10_000);
     // Advantage weights ≈ 1: behaviour cloning of the mixed data.
     let bc = score(
         IqlConfig {
             temperature: 1e-4,
             ..IqlConfig::maze()
         },
-        4000,
+        10_000,
     );
     println!("IQL {iql}, BC {bc}");
     assert!(iql >= 80.0, "IQL score {iql}");

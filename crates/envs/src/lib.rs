@@ -4,7 +4,7 @@
 //! pure Rust — the didactic chain MDP of the paper's Appendix E ([`chain`]) with exact
 //! planning ([`tabular`]), and a continuous point-mass maze on the D4RL layouts ([`maze`])
 //! with its scripted waypoint controller and dataset generator; and the evaluation harness
-//! ([`evaluate`]) that runs seeded episodes of a policy over the cores.
+//! ([`mod@evaluate`]) that runs seeded episodes of a policy over the cores.
 #![warn(missing_docs)]
 
 pub mod chain;

@@ -126,7 +126,10 @@ pub struct MazeConfig {
     pub layout: MazeLayout,
     /// Time limit (None: the layout's default, [`MazeLayout::episode_steps`]).
     pub max_episode_steps: Option<usize>,
-    /// End the episode at the goal (AntMaze style) instead of letting it run on.
+    /// End the episode at the goal (AntMaze style) instead of letting it run on (maze2d
+    /// style, the default). Terminating at the goal leaks the task into the data: with any
+    /// negative per-step reward, reaching the only terminal state is optimal whatever the
+    /// learned reward says, so preference learning would not matter.
     pub terminate_on_success: bool,
     /// Uniform noise on the start position (± cells).
     pub reset_noise: f32,
@@ -139,7 +142,7 @@ impl Default for MazeConfig {
         Self {
             layout: MazeLayout::Umaze,
             max_episode_steps: None,
-            terminate_on_success: true,
+            terminate_on_success: false,
             reset_noise: 0.1,
             start: MazeStart::Farthest,
         }

@@ -124,15 +124,14 @@ impl IqlConfig {
         }
     }
 
-    /// The native point maze: the AntMaze setting with the sparse reward shifted to
-    /// `r − 1` (the episode-return range of the true reward is 1). Measured on the u-maze:
-    /// with the unshifted 0/1 reward IQL scores 0 where the shifted one scores 100.
+    /// The native point maze: the AntMaze setting (τ 0.9, α 10) with rewards min–max
+    /// scaled to `[0, 1]` (the true sparse reward is already 0/1; learned rewards are
+    /// brought to the same range). Measured on the u-maze and medium maze without goal
+    /// termination: 100 with the 0/1 reward, 0 with it shifted to `r − 1`, 0 for behaviour
+    /// cloning of the same data.
     pub fn maze() -> Self {
         Self {
-            return_range: ReturnRangeParams {
-                scale: 1.0,
-                shift: -1.0,
-            },
+            reward_normalization: RewardNormalization::MinMax,
             ..Self::antmaze()
         }
     }

@@ -25,6 +25,9 @@ pub enum Error {
     /// A query-loop error.
     #[error(transparent)]
     Query(#[from] query_strategy::Error),
+    /// An error from offline RL.
+    #[error(transparent)]
+    OfflineRl(#[from] offline_rl::Error),
     /// A worker thread panicked (a bug, reported rather than propagated as a panic).
     #[error("worker thread failed: {0}")]
     Worker(String),

@@ -24,6 +24,19 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole comparison on the native point maze (no Python): every built-in method,
+    /// a few seeds, CPU scale; prints the table. Resumable: re-running skips finished cells.
+    Demo(DemoArgs),
+    /// One cell: dataset → queries → reward → IQL → evaluation, into a run directory.
+    Run(RunArgs),
+    /// Lists the built-in methods.
+    Methods,
+    /// Markdown table (mean ± std over seeds) of a results directory.
+    Report {
+        /// A directory written by `pbrl demo` or `pbrl run`.
+        #[arg(long, default_value = "results/demo")]
+        dir: PathBuf,
+    },
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
     Chain(ChainArgs),
     /// Speed figures, each measured against its baseline in the same run.
@@ -183,9 +196,162 @@ impl ChainArgs {
     }
 }
 
+/// Flags of `pbrl demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Results directory (cells are kept; a re-run resumes).
+    #[arg(long, default_value = "results/demo")]
+    pub out: PathBuf,
+    /// Seeds per cell.
+    #[arg(long, default_value_t = 2)]
+    pub seeds: u64,
+    /// Tasks (comma-separated).
+    #[arg(long, default_value = "maze-umaze", value_delimiter = ',')]
+    pub tasks: Vec<String>,
+    /// Methods (comma-separated names or .json files; default: every built-in method).
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Vec<String>,
+    /// Worker threads, one cell each (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub workers: usize,
+}
+
+/// Flags of `pbrl run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Method: a built-in name (see `pbrl methods`) or a .json method file.
+    #[arg(long)]
+    pub method: String,
+    /// Task, e.g. `maze-umaze`.
+    #[arg(long, default_value = "maze-umaze")]
+    pub task: String,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Scale: `cpu` (reduced, stated in every report) or `paper`.
+    #[arg(long, default_value = "cpu")]
+    pub scale: String,
+    /// Parent directory of the run directory `<out>/<method>__<task>__s<seed>/`.
+    #[arg(long, default_value = "results/runs")]
+    pub out: PathBuf,
+}
+
+fn one_thread_per_worker(workers: usize) {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let workers = if workers == 0 { cores } else { workers };
+    if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // One single-threaded learner per core beats two threads per learner here; candle
+        // reads this before its first parallel kernel.
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
+fn demo(args: &DemoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    let methods = if args.methods.is_empty() {
+        oprl_baselines::MethodConfig::built_in()?
+    } else {
+        args.methods
+            .iter()
+            .map(|m| oprl_baselines::MethodConfig::resolve(m))
+            .collect::<Result<Vec<_>, _>>()?
+    };
+    let tasks = args
+        .tasks
+        .iter()
+        .map(|t| oprl_baselines::Task::parse(t))
+        .collect::<Result<Vec<_>, _>>()?;
+    let spec = oprl_baselines::SweepSpec {
+        methods,
+        tasks,
+        seeds: (0..args.seeds).collect(),
+        scale: oprl_baselines::Scale::Cpu,
+    };
+    one_thread_per_worker(args.workers);
+    let started = Instant::now();
+    let cells = spec.cells().len();
+    eprintln!(
+        "pbrl demo: {cells} cells ({} methods x {} tasks x {} seeds), scale cpu, into {}",
+        spec.methods.len(),
+        spec.tasks.len(),
+        spec.seeds.len(),
+        args.out.display()
+    );
+    let results = oprl_baselines::run_sweep(&spec, &args.out, args.workers, &|p| {
+        eprintln!(
+            "  [{}/{}] {:.0}s elapsed, about {:.0}s left",
+            p.done,
+            p.total,
+            started.elapsed().as_secs_f64(),
+            p.eta_seconds
+        );
+    })?;
+    let table = report::score_table(&results, "cpu");
+    std::fs::write(args.out.join("table.md"), &table)
+        .with_context(|| format!("writing {}", args.out.join("table.md").display()))?;
+    println!("{table}");
+    eprintln!(
+        "done in {:.0}s; table in {}",
+        started.elapsed().as_secs_f64(),
+        args.out.join("table.md").display()
+    );
+    Ok(())
+}
+
+fn run_one(args: &RunArgs) -> anyhow::Result<()> {
+    let spec = oprl_baselines::CellSpec {
+        method: oprl_baselines::MethodConfig::resolve(&args.method)?,
+        task: oprl_baselines::Task::parse(&args.task)?,
+        seed: args.seed,
+        scale: args.scale.parse()?,
+    };
+    let dir = args.out.join(spec.id());
+    let r = oprl_baselines::run_cell(&spec, Some(&dir))?;
+    println!(
+        "{} on {} (seed {}, scale {}): score {:.1}",
+        r.spec.method.name,
+        r.spec.task.name(),
+        r.spec.seed,
+        r.spec.scale.name(),
+        r.score
+    );
+    if let Some(d) = &r.reward {
+        println!(
+            "reward model: {} labels, label accuracy {:.2}, correlation with the true reward {:.3}",
+            d.labels, d.label_accuracy, d.reward_correlation
+        );
+    }
+    let t = r.timings;
+    println!(
+        "time: datagen {:.1}s, queries + reward training {:.1}s, relabel {:.1}s, IQL {:.1}s, evaluation {:.1}s, total {:.1}s",
+        t.datagen, t.queries, t.relabel, t.iql, t.evaluation, t.total
+    );
+    println!("wrote {}", dir.display());
+    Ok(())
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
+        Command::Demo(args) => demo(args),
+        Command::Run(args) => run_one(args),
+        Command::Methods => {
+            for m in oprl_baselines::MethodConfig::built_in()? {
+                println!("{:<12} {}", m.name, m.description);
+            }
+            Ok(())
+        }
+        Command::Report { dir } => {
+            let results = report::load_results(dir)?;
+            anyhow::ensure!(
+                !results.is_empty(),
+                "no finished cells under {}",
+                dir.join("cells").display()
+            );
+            let scale = results[0].spec.scale.name();
+            println!("{}", report::score_table(&results, scale));
+            Ok(())
+        }
         Command::Chain(args) => chain(args),
         Command::Bench(BenchCommand::OprideSelection { members }) => {
             anyhow::ensure!(*members >= 1, "--members must be at least 1");

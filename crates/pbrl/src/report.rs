@@ -177,3 +177,68 @@ pub fn write_figure(fig: &FigureResults, dir: &Path) -> anyhow::Result<Written> 
     write_atomic(&w.svg, &svg(fig))?;
     Ok(w)
 }
+
+/// Finished cells under `<dir>/cells/*/result.json`, sorted by cell id.
+pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
+    let cells = dir.join("cells");
+    let mut out = Vec::new();
+    let entries = match std::fs::read_dir(&cells) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) => return Err(anyhow::anyhow!("reading {}: {e}", cells.display())),
+    };
+    let mut paths: Vec<_> = entries
+        .flatten()
+        .map(|e| e.path().join("result.json"))
+        .collect();
+    paths.sort();
+    for p in paths {
+        if let Ok(text) = std::fs::read_to_string(&p) {
+            out.push(
+                serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?,
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// The comparison table: one row per method, one column per task, mean ± std over seeds,
+/// with the scale in the header and the wall time per cell.
+pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> String {
+    let summary = oprl_baselines::summarize(results);
+    let mut methods: Vec<String> = Vec::new();
+    let mut tasks: Vec<String> = Vec::new();
+    for s in &summary {
+        if !methods.contains(&s.method) {
+            methods.push(s.method.clone());
+        }
+        if !tasks.contains(&s.task) {
+            tasks.push(s.task.clone());
+        }
+    }
+    let mut out = String::new();
+    let seeds = summary.iter().map(|s| s.seeds).max().unwrap_or(0);
+    let _ = writeln!(
+        out,
+        "Score (success rate x 100), mean ± std over {seeds} seeds, scale `{scale}` (reduced steps and networks: not the paper's numbers)\n"
+    );
+    let _ = writeln!(out, "| method | {} | s / cell |", tasks.join(" | "));
+    let _ = writeln!(out, "|---|{}---|", "---|".repeat(tasks.len()));
+    for m in &methods {
+        let mut row = format!("| {m} |");
+        let mut secs = Vec::new();
+        for t in &tasks {
+            match summary.iter().find(|s| &s.method == m && &s.task == t) {
+                Some(s) => {
+                    let _ = write!(row, " {:.1} ± {:.1} |", s.mean, s.std);
+                    secs.push(s.seconds);
+                }
+                None => row.push_str(" – |"),
+            }
+        }
+        let mean_secs = secs.iter().sum::<f64>() / secs.len().max(1) as f64;
+        let _ = write!(row, " {mean_secs:.0} |");
+        let _ = writeln!(out, "{row}");
+    }
+    out
+}

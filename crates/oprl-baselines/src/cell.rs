@@ -1,0 +1,357 @@
+//! One cell of a comparison: dataset → queries → reward model → relabelling → IQL →
+//! evaluation, with its diagnostics, learning curve and wall-time breakdown. Nothing here
+//! is new math: every step is a library call.
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use datasets::{OfflineDataset, PreferenceSet};
+use envs::{evaluate, generate_maze_dataset, EvalConfig};
+use offline_rl::{
+    train, Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource, TrainHooks, TrainLoopConfig,
+};
+use pref_model::{
+    relabel_rewards, NeuralConfig, PreferenceLearner, RelabelConfig, RelabelWindow, TrainConfig,
+    TransformerRewardModel,
+};
+use query_strategy::{
+    run_oprl, run_query_loop, DisagreementStrategy, OprideStrategy, OprlSchedule, QueryLoopConfig,
+    QueryStrategy, ScriptedTeacher, UniformStrategy,
+};
+
+use crate::error::{Error, Result};
+use crate::method::{MethodConfig, QuerySpec, RewardSpec};
+use crate::seeds::derive;
+use crate::task::{Scale, Task};
+
+/// What to run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellSpec {
+    /// The method.
+    pub method: MethodConfig,
+    /// The task.
+    pub task: Task,
+    /// The seed (queries, reward model, IQL; the dataset is shared by all seeds).
+    pub seed: u64,
+    /// The scale.
+    pub scale: Scale,
+}
+
+impl CellSpec {
+    /// A file-name-safe id, `<method>__<task>__s<seed>`.
+    pub fn id(&self) -> String {
+        format!("{}__{}__s{}", self.method.name, self.task.name(), self.seed)
+    }
+}
+
+/// How well the learned reward matches what it should.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardDiagnostics {
+    /// Labels gathered.
+    pub labels: usize,
+    /// Fraction of labels the final model agrees with.
+    pub label_accuracy: f64,
+    /// Pearson correlation of the relabelled and the true per-step rewards on the dataset.
+    pub reward_correlation: f64,
+}
+
+/// One point of the learning curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// IQL steps done.
+    pub step: u64,
+    /// Score then.
+    pub score: f64,
+}
+
+/// Where the time went (seconds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct Timings {
+    /// Dataset generation.
+    pub datagen: f64,
+    /// Queries, including the reward-model training between them.
+    pub queries: f64,
+    /// Relabelling the dataset with the learned reward.
+    pub relabel: f64,
+    /// IQL training (curve evaluations excluded).
+    pub iql: f64,
+    /// Evaluation (curve and final).
+    pub evaluation: f64,
+    /// All of it.
+    pub total: f64,
+}
+
+/// The outcome of a cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    /// What ran.
+    pub spec: CellSpec,
+    /// Final score (success rate × 100).
+    pub score: f64,
+    /// Final mean return.
+    pub mean_return: f64,
+    /// Success rate of the generated dataset's episodes.
+    pub data_success_rate: f64,
+    /// Reward diagnostics (learned rewards only).
+    pub reward: Option<RewardDiagnostics>,
+    /// Score along IQL training.
+    pub curve: Vec<CurvePoint>,
+    /// Wall-time breakdown.
+    pub timings: Timings,
+}
+
+fn pearson(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len().min(b.len()).max(1) as f64;
+    let ma = a.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+    let mb = b.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (dx, dy) = (f64::from(x) - ma, f64::from(y) - mb);
+        sab += dx * dy;
+        saa += dx * dx;
+        sbb += dy * dy;
+    }
+    if saa <= 0.0 || sbb <= 0.0 {
+        0.0
+    } else {
+        sab / (saa * sbb).sqrt()
+    }
+}
+
+struct CurveHook<'a> {
+    task: Task,
+    eval: &'a EvalConfig,
+    points: Vec<CurvePoint>,
+    seconds: f64,
+}
+
+impl TrainHooks<Iql> for CurveHook<'_> {
+    fn on_eval(&mut self, step: u64, alg: &Iql) -> offline_rl::Result<()> {
+        let t = Instant::now();
+        let policy = alg.policy(0);
+        let r = evaluate(|| self.task.env(), &policy, self.eval)?;
+        self.points.push(CurvePoint {
+            step,
+            score: r.score,
+        });
+        self.seconds += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
+
+/// Learns the reward of `method` from queries; returns the relabelled rewards, diagnostics
+/// and the labels.
+fn learn_reward(
+    spec: &CellSpec,
+    dataset: &OfflineDataset,
+) -> Result<(Vec<f32>, RewardDiagnostics, PreferenceSet)> {
+    let RewardSpec::Learned {
+        members,
+        queries,
+        relabel,
+        budget,
+    } = spec.method.reward
+    else {
+        return Err(Error::Config {
+            config: "method",
+            field: "reward",
+            problem: "learn_reward needs a learned reward".into(),
+        });
+    };
+    let settings = spec.scale.settings();
+    let task = spec.task;
+    let seg = task.segment_length();
+    let pool = dataset.windows(seg, seg / 2);
+    let mut net = settings.reward_net.clone();
+    net.max_episode_steps = task.horizon();
+    let mut model = TransformerRewardModel::new(
+        NeuralConfig {
+            net,
+            members,
+            seed: derive(spec.seed, 1),
+            aggregate: relabel,
+            train: TrainConfig {
+                steps: settings.retrain.steps(1).unwrap_or(100),
+                batch_pairs: 16,
+                ..TrainConfig::default()
+            },
+        },
+        dataset.obs_dim(),
+        dataset.act_dim(),
+    )?;
+    let mut teacher = ScriptedTeacher::default();
+    let mut labels = PreferenceSet::new();
+    let loop_config = QueryLoopConfig {
+        budget,
+        seed: derive(spec.seed, 2),
+        retrain: settings.retrain,
+        warm_start: true,
+    };
+    let mut run_loop = |strategy: &mut dyn QueryStrategy,
+                        model: &mut TransformerRewardModel,
+                        labels: &mut PreferenceSet|
+     -> Result<()> {
+        run_query_loop(
+            dataset,
+            &pool,
+            strategy,
+            &mut teacher,
+            model,
+            labels,
+            &loop_config,
+            |_, _| Ok(()),
+        )?;
+        Ok(())
+    };
+    match queries {
+        QuerySpec::Uniform => {
+            run_loop(&mut UniformStrategy::unweighted(), &mut model, &mut labels)?
+        }
+        QuerySpec::Opride(c) => run_loop(&mut OprideStrategy::new(c)?, &mut model, &mut labels)?,
+        QuerySpec::Oprl { disagreement } => {
+            model.set_training_steps(settings.oprl_fit_steps);
+            let schedule = OprlSchedule {
+                initial_per_member: 1,
+                active_rounds: budget - members,
+                per_round: 1,
+                disagreement: DisagreementStrategy {
+                    measure: disagreement,
+                    ..DisagreementStrategy::default()
+                },
+                seed: derive(spec.seed, 2),
+            };
+            run_oprl(
+                dataset,
+                &pool,
+                &mut model,
+                &mut ScriptedTeacher::default(),
+                &mut labels,
+                &schedule,
+            )?;
+        }
+    }
+    let (_, label_accuracy) = model.evaluate(dataset, &labels)?;
+    model.set_aggregate(relabel);
+    let rewards = relabel_rewards(
+        &model,
+        dataset,
+        &RelabelConfig {
+            window: RelabelWindow::Blocks { length: seg },
+            chunk: 256,
+        },
+    )?;
+    let truth = dataset.columns().rewards.clone().unwrap_or_default();
+    let diagnostics = RewardDiagnostics {
+        labels: labels.len(),
+        label_accuracy,
+        reward_correlation: pearson(&rewards, &truth),
+    };
+    Ok((rewards, diagnostics, labels))
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Config {
+        config: "run",
+        field: "json",
+        problem: e.to_string(),
+    })? + "\n";
+    let tmp = path.with_extension("json.tmp");
+    let io = |e: std::io::Error| Error::Config {
+        config: "run",
+        field: "directory",
+        problem: format!("writing {}: {e}", path.display()),
+    };
+    std::fs::write(&tmp, text).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Runs one cell; with `dir`, writes `config.json`, `labels.json` (learned rewards) and,
+/// last and atomically, `result.json` into it.
+pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
+    spec.method.validate()?;
+    let start = Instant::now();
+    let settings = spec.scale.settings();
+    if let Some(d) = dir {
+        std::fs::create_dir_all(d).map_err(|e| Error::Config {
+            config: "run",
+            field: "directory",
+            problem: format!("creating {}: {e}", d.display()),
+        })?;
+        write_json(&d.join("config.json"), spec)?;
+    }
+    let mut timings = Timings::default();
+    let t = Instant::now();
+    let generated = generate_maze_dataset(&spec.task.datagen(spec.scale))?;
+    let dataset = generated.dataset;
+    timings.datagen = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let learned = match spec.method.reward {
+        RewardSpec::TrueReward => None,
+        RewardSpec::Learned { .. } => Some(learn_reward(spec, &dataset)?),
+    };
+    timings.queries = t.elapsed().as_secs_f64();
+    if let (Some(d), Some((_, _, labels))) = (dir, &learned) {
+        labels.save(d.join("labels.json"))?;
+    }
+
+    let iql_config = IqlConfig {
+        hidden: settings.iql_hidden.clone(),
+        steps: settings.iql_steps,
+        seed: derive(spec.seed, 3),
+        ..spec.task.iql()
+    };
+    let t = Instant::now();
+    let source = match &learned {
+        Some((rewards, _, _)) => RewardSource::Shared(rewards),
+        None => RewardSource::Dataset,
+    };
+    let data = IqlData::new(&dataset, source, &iql_config)?;
+    timings.relabel = t.elapsed().as_secs_f64();
+    let mut iql = Iql::new(iql_config, data, 1)?;
+    let eval = EvalConfig {
+        episodes: settings.eval_episodes,
+        threads: 1,
+        ..EvalConfig::default()
+    };
+    let mut hook = CurveHook {
+        task: spec.task,
+        eval: &eval,
+        points: Vec::new(),
+        seconds: 0.0,
+    };
+    let t = Instant::now();
+    train(
+        &mut iql,
+        &TrainLoopConfig {
+            steps: settings.iql_steps,
+            log_every: settings.eval_every,
+            eval_every: settings.eval_every,
+            ..TrainLoopConfig::default()
+        },
+        &mut hook,
+    )?;
+    timings.iql = t.elapsed().as_secs_f64() - hook.seconds;
+    let t = Instant::now();
+    let policy = iql.policy(0);
+    let report = evaluate(|| spec.task.env(), &policy, &eval)?;
+    timings.evaluation = hook.seconds + t.elapsed().as_secs_f64();
+    timings.total = start.elapsed().as_secs_f64();
+    let result = CellResult {
+        spec: spec.clone(),
+        score: report.score,
+        mean_return: report.mean_return,
+        data_success_rate: generated.success_rate,
+        reward: learned.map(|(_, d, _)| d),
+        curve: hook.points,
+        timings,
+    };
+    if let Some(d) = dir {
+        write_json(&d.join("result.json"), &result)?;
+    }
+    tracing::info!(cell = %spec.id(), score = result.score, seconds = timings.total, "cell done");
+    Ok(result)
+}

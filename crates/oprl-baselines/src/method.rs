@@ -1,0 +1,234 @@
+//! The methods of the paper as data: a [`MethodConfig`] composes a query strategy, a reward
+//! model ensemble, a relabelling rule and IQL. The built-in methods ship as JSON files
+//! (`crates/oprl-baselines/methods/`), so a new combination is a new file, not new code.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use pref_model::RewardAggregate;
+use query_strategy::{Disagreement, OprideConfig};
+
+use crate::error::{Error, Result};
+
+/// How the queries are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum QuerySpec {
+    /// Uniformly random pairs of segments (PT).
+    Uniform,
+    /// OPRIDE's modules (RW, OB, VD; each may be off).
+    Opride(OprideConfig),
+    /// OPRL's schedule: one random query per member, then disagreement rounds.
+    Oprl {
+        /// The disagreement measure.
+        disagreement: Disagreement,
+    },
+}
+
+/// Where the IQL rewards come from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum RewardSpec {
+    /// The dataset's ground-truth reward (no queries).
+    TrueReward,
+    /// A Preference-Transformer ensemble learned from `budget` queries.
+    Learned {
+        /// Ensemble members (seeds).
+        members: usize,
+        /// The query strategy.
+        queries: QuerySpec,
+        /// How the members are combined for relabelling (mean, μ + kσ, μ − kσ).
+        relabel: RewardAggregate,
+        /// Queries in all (10 in the paper).
+        budget: usize,
+    },
+}
+
+/// One method of the comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodConfig {
+    /// Short name, e.g. `opride`.
+    pub name: String,
+    /// One line on what it is.
+    #[serde(default)]
+    pub description: String,
+    /// Its reward.
+    pub reward: RewardSpec,
+}
+
+const BUILT_IN: [(&str, &str); 7] = [
+    ("opride", include_str!("../methods/opride.json")),
+    ("pt-ob", include_str!("../methods/pt-ob.json")),
+    ("pt-ob-vd", include_str!("../methods/pt-ob-vd.json")),
+    ("oprl", include_str!("../methods/oprl.json")),
+    ("pt", include_str!("../methods/pt.json")),
+    ("pt-pds", include_str!("../methods/pt-pds.json")),
+    ("true-reward", include_str!("../methods/true-reward.json")),
+];
+
+impl MethodConfig {
+    /// Names of the built-in methods, in table order.
+    pub fn built_in_names() -> Vec<&'static str> {
+        BUILT_IN.iter().map(|(n, _)| *n).collect()
+    }
+
+    /// Every built-in method.
+    pub fn built_in() -> Result<Vec<MethodConfig>> {
+        BUILT_IN
+            .iter()
+            .map(|(n, text)| Self::parse(text, &format!("built-in method `{n}`")))
+            .collect()
+    }
+
+    /// A built-in method by name, or a method file by path; unknown names list the valid ones.
+    pub fn resolve(name_or_path: &str) -> Result<MethodConfig> {
+        if let Some((_, text)) = BUILT_IN.iter().find(|(n, _)| *n == name_or_path) {
+            return Self::parse(text, &format!("built-in method `{name_or_path}`"));
+        }
+        let path = Path::new(name_or_path);
+        if path.extension().is_some_and(|e| e == "json") || path.exists() {
+            let text = std::fs::read_to_string(path).map_err(|e| Error::Config {
+                config: "method",
+                field: "file",
+                problem: format!("cannot read {}: {e}", path.display()),
+            })?;
+            return Self::parse(&text, &path.display().to_string());
+        }
+        Err(Error::Config {
+            config: "method",
+            field: "name",
+            problem: format!(
+                "unknown method `{name_or_path}`; expected one of {} or a path to a .json method file",
+                Self::built_in_names().join(", ")
+            ),
+        })
+    }
+
+    /// Parses and validates a method from JSON text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<MethodConfig> {
+        let m: MethodConfig = serde_json::from_str(text).map_err(|e| Error::Config {
+            config: "method",
+            field: "json",
+            problem: format!("{origin}: {e}"),
+        })?;
+        m.validate().map_err(|e| Error::Config {
+            config: "method",
+            field: "reward",
+            problem: format!("{origin}: {e}"),
+        })?;
+        Ok(m)
+    }
+
+    /// Checks the combination.
+    pub fn validate(&self) -> Result<()> {
+        let fail = |field: &'static str, problem: String| {
+            Err(Error::Config {
+                config: "method",
+                field,
+                problem,
+            })
+        };
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return fail(
+                "name",
+                format!("must be non-empty [a-z0-9_-], found {:?}", self.name),
+            );
+        }
+        if let RewardSpec::Learned {
+            members,
+            queries,
+            relabel,
+            budget,
+        } = self.reward
+        {
+            if members == 0 || budget == 0 {
+                return fail(
+                    "members / budget",
+                    format!("must be at least 1, found {members} / {budget}"),
+                );
+            }
+            let needs_ensemble = match queries {
+                QuerySpec::Opride(c) => c.value_difference.is_some() || c.optimism.is_some(),
+                QuerySpec::Oprl { .. } => true,
+                QuerySpec::Uniform => false,
+            } || !matches!(relabel, RewardAggregate::Mean);
+            if needs_ensemble && members < 2 {
+                return fail(
+                    "members",
+                    format!(
+                        "VD, OB, disagreement and μ ± kσ need at least 2 members, found {members}"
+                    ),
+                );
+            }
+            if let QuerySpec::Oprl { .. } = queries {
+                if budget < members {
+                    return fail(
+                        "budget",
+                        format!("OPRL spends one query per member first: budget {budget} < {members} members"),
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_methods_parse_round_trip_and_validate() {
+        let all = MethodConfig::built_in().unwrap();
+        assert_eq!(all.len(), 7);
+        for m in &all {
+            let back: MethodConfig =
+                serde_json::from_str(&serde_json::to_string(m).unwrap()).unwrap();
+            assert_eq!(&back, m);
+        }
+        let opride = MethodConfig::resolve("opride").unwrap();
+        let RewardSpec::Learned {
+            members,
+            queries: QuerySpec::Opride(c),
+            ..
+        } = opride.reward
+        else {
+            panic!("opride is learned with OPRIDE queries")
+        };
+        assert_eq!(members, 5);
+        assert!(
+            c.random_weights.is_some() && c.optimism == Some(0.1) && c.value_difference.is_some()
+        );
+    }
+
+    #[test]
+    fn unknown_names_and_bad_files_are_clear_errors() {
+        let err = MethodConfig::resolve("oprdie").unwrap_err().to_string();
+        assert!(
+            err.contains("unknown method `oprdie`") && err.contains("true-reward"),
+            "{err}"
+        );
+        let err = MethodConfig::parse(r#"{"name": "x", "reward": {"kind": "learned", "members": 1, "queries": {"kind": "oprl", "disagreement": "variance"}, "relabel": {"kind": "mean"}, "budget": 10}}"#, "x.json").unwrap_err().to_string();
+        assert!(
+            err.contains("x.json") && err.contains("at least 2 members"),
+            "{err}"
+        );
+        let err = MethodConfig::parse(
+            r#"{"name": "x", "reward": {"kind": "true_reward"}, "extra": 1}"#,
+            "y.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("y.json") && err.contains("unknown field"),
+            "{err}"
+        );
+    }
+}

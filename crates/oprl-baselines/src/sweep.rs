@@ -1,0 +1,187 @@
+//! Resumable sweeps of cells: each cell writes its `result.json` atomically when done, a
+//! re-run skips finished cells, and cells run on all cores (one single-threaded worker per
+//! core). A killed sweep loses at most the cells in flight.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cell::{run_cell, CellResult, CellSpec};
+use crate::error::{Error, Result};
+use crate::method::MethodConfig;
+use crate::seeds::parallel_map;
+use crate::task::{Scale, Task};
+
+/// Methods × tasks × seeds at one scale.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepSpec {
+    /// Methods (rows).
+    pub methods: Vec<MethodConfig>,
+    /// Tasks (columns).
+    pub tasks: Vec<Task>,
+    /// Seeds per cell.
+    pub seeds: Vec<u64>,
+    /// Scale.
+    pub scale: Scale,
+}
+
+impl SweepSpec {
+    /// Every cell, method-major.
+    pub fn cells(&self) -> Vec<CellSpec> {
+        let mut out = Vec::new();
+        for m in &self.methods {
+            for &task in &self.tasks {
+                for &seed in &self.seeds {
+                    out.push(CellSpec {
+                        method: m.clone(),
+                        task,
+                        seed,
+                        scale: self.scale,
+                    });
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Progress of a sweep, reported after every finished cell.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    /// Cells finished (including those found done).
+    pub done: usize,
+    /// Cells in all.
+    pub total: usize,
+    /// Cells computed by this call so far.
+    pub computed: usize,
+    /// Estimated seconds left.
+    pub eta_seconds: f64,
+}
+
+/// The directory of a cell inside a sweep directory.
+pub fn cell_dir(dir: &Path, spec: &CellSpec) -> PathBuf {
+    dir.join("cells").join(spec.id())
+}
+
+/// A finished cell's result, if its `result.json` exists and matches `spec`.
+pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
+    let path = cell_dir(dir, spec).join("result.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(Error::Config {
+                config: "sweep",
+                field: "result",
+                problem: format!("reading {}: {e}", path.display()),
+            })
+        }
+    };
+    let r: CellResult = serde_json::from_str(&text).map_err(|e| Error::Config {
+        config: "sweep",
+        field: "result",
+        problem: format!("{}: {e} (delete it to recompute the cell)", path.display()),
+    })?;
+    if &r.spec != spec {
+        return Err(Error::Config {
+            config: "sweep",
+            field: "result",
+            problem: format!(
+                "{} was produced by another configuration of this cell; use a fresh directory",
+                path.display()
+            ),
+        });
+    }
+    Ok(Some(r))
+}
+
+/// Runs every unfinished cell of `spec` under `dir` on `workers` threads (0: one per core)
+/// and returns all results in cell order.
+pub fn run_sweep(
+    spec: &SweepSpec,
+    dir: &Path,
+    workers: usize,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Vec<CellResult>> {
+    let cells = spec.cells();
+    let total = cells.len();
+    let mut done_before = 0;
+    for c in &cells {
+        if load_cell(dir, c)?.is_some() {
+            done_before += 1;
+        }
+    }
+    let start = Instant::now();
+    let done = AtomicUsize::new(done_before);
+    let computed = AtomicUsize::new(0);
+    parallel_map(total, workers, |i| {
+        let c = &cells[i];
+        if let Some(r) = load_cell(dir, c)? {
+            return Ok(r);
+        }
+        let r = run_cell(c, Some(&cell_dir(dir, c)))?;
+        let d = done.fetch_add(1, Ordering::SeqCst) + 1;
+        let n = computed.fetch_add(1, Ordering::SeqCst) + 1;
+        let per = start.elapsed().as_secs_f64() / n as f64;
+        progress(Progress {
+            done: d,
+            total,
+            computed: n,
+            eta_seconds: per * (total - d) as f64,
+        });
+        Ok(r)
+    })
+}
+
+/// Mean, standard deviation and count of the scores of one method on one task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreSummary {
+    /// Method name.
+    pub method: String,
+    /// Task name.
+    pub task: String,
+    /// Mean score over seeds.
+    pub mean: f64,
+    /// Sample standard deviation over seeds (0 for one seed).
+    pub std: f64,
+    /// Seeds.
+    pub seeds: usize,
+    /// Mean wall time per cell.
+    pub seconds: f64,
+}
+
+/// Summaries per (method, task), in first-seen order.
+pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
+    let mut keys: Vec<(String, String)> = Vec::new();
+    for r in results {
+        let k = (r.spec.method.name.clone(), r.spec.task.name());
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    keys.into_iter()
+        .map(|(method, task)| {
+            let xs: Vec<&CellResult> = results
+                .iter()
+                .filter(|r| r.spec.method.name == method && r.spec.task.name() == task)
+                .collect();
+            let n = xs.len() as f64;
+            let mean = xs.iter().map(|r| r.score).sum::<f64>() / n;
+            let var = if xs.len() > 1 {
+                xs.iter().map(|r| (r.score - mean).powi(2)).sum::<f64>() / (n - 1.0)
+            } else {
+                0.0
+            };
+            ScoreSummary {
+                seeds: xs.len(),
+                seconds: xs.iter().map(|r| r.timings.total).sum::<f64>() / n,
+                method,
+                task,
+                mean,
+                std: var.sqrt(),
+            }
+        })
+        .collect()
+}
