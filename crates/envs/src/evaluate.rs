@@ -225,7 +225,9 @@ mod tests {
         };
         let one = evaluate(make, &expert, &cfg).unwrap();
         assert_eq!(one.score, 100.0);
-        assert!(one.mean_length < 40.0, "{}", one.mean_length);
+        // maze2d style: the episode runs on at the goal, collecting reward 1 per step.
+        assert_eq!(one.mean_length, 100.0);
+        assert!(one.mean_return > 60.0, "{}", one.mean_return);
         let two = evaluate(
             make,
             &expert,
