@@ -8,6 +8,7 @@ use offline_rl::{
     train, Iql, IqlConfig, IqlData, NoHooks, OfflineAlgorithm, RewardSource, TrainLoopConfig,
 };
 
+// ANCHOR: maze_iql
 fn score(config: IqlConfig, steps: u64) -> f64 {
     let data = generate_maze_dataset(&MazeDatagenConfig {
         episodes: 150,

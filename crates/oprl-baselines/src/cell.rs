@@ -5,6 +5,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use datasets::{OfflineDataset, PreferenceSet};
@@ -147,7 +148,7 @@ impl TrainHooks<Iql> for CurveHook<'_> {
 fn learn_reward(
     spec: &CellSpec,
     dataset: &OfflineDataset,
-) -> Result<(Vec<f32>, RewardDiagnostics, PreferenceSet)> {
+) -> Result<(Vec<f32>, RewardDiagnostics, PreferenceSet, f64)> {
     let RewardSpec::Learned {
         members,
         queries,
@@ -164,7 +165,15 @@ fn learn_reward(
     let settings = spec.scale.settings();
     let task = spec.task;
     let seg = task.segment_length();
-    let pool = dataset.windows(seg, seg / 2);
+    let mut pool = dataset.windows(seg, seg / 2);
+    if let Some(max) = settings.max_pool {
+        if pool.len() > max {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(derive(spec.seed, 4));
+            let mut keep = rand::seq::index::sample(&mut rng, pool.len(), max).into_vec();
+            keep.sort_unstable();
+            pool = keep.into_iter().map(|i| pool[i]).collect();
+        }
+    }
     let mut net = settings.reward_net.clone();
     net.max_episode_steps = task.horizon();
     let mut model = TransformerRewardModel::new(
@@ -235,6 +244,7 @@ fn learn_reward(
     }
     let (_, label_accuracy) = model.evaluate(dataset, &labels)?;
     model.set_aggregate(relabel);
+    let t = Instant::now();
     let rewards = relabel_rewards(
         &model,
         dataset,
@@ -249,7 +259,7 @@ fn learn_reward(
         label_accuracy,
         reward_correlation: pearson(&rewards, &truth),
     };
-    Ok((rewards, diagnostics, labels))
+    Ok((rewards, diagnostics, labels, t.elapsed().as_secs_f64()))
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
@@ -293,8 +303,9 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         RewardSpec::TrueReward => None,
         RewardSpec::Learned { .. } => Some(learn_reward(spec, &dataset)?),
     };
-    timings.queries = t.elapsed().as_secs_f64();
-    if let (Some(d), Some((_, _, labels))) = (dir, &learned) {
+    timings.relabel = learned.as_ref().map_or(0.0, |l| l.3);
+    timings.queries = t.elapsed().as_secs_f64() - timings.relabel;
+    if let (Some(d), Some((_, _, labels, _))) = (dir, &learned) {
         labels.save(d.join("labels.json"))?;
     }
 
@@ -304,13 +315,11 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         seed: derive(spec.seed, 3),
         ..spec.task.iql()
     };
-    let t = Instant::now();
     let source = match &learned {
-        Some((rewards, _, _)) => RewardSource::Shared(rewards),
+        Some((rewards, _, _, _)) => RewardSource::Shared(rewards),
         None => RewardSource::Dataset,
     };
     let data = IqlData::new(&dataset, source, &iql_config)?;
-    timings.relabel = t.elapsed().as_secs_f64();
     let mut iql = Iql::new(iql_config, data, 1)?;
     let eval = EvalConfig {
         episodes: settings.eval_episodes,
@@ -345,7 +354,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         score: report.score,
         mean_return: report.mean_return,
         data_success_rate: generated.success_rate,
-        reward: learned.map(|(_, d, _)| d),
+        reward: learned.map(|(_, d, _, _)| d),
         curve: hook.points,
         timings,
     };

@@ -121,6 +121,18 @@ impl MethodConfig {
         Ok(m)
     }
 
+    /// This method with another query budget, named `<name>-q<budget>` (Fig. 4's sweep).
+    pub fn with_budget(&self, new_budget: usize) -> Result<MethodConfig> {
+        let mut m = self.clone();
+        match &mut m.reward {
+            RewardSpec::TrueReward => return Ok(m),
+            RewardSpec::Learned { budget, .. } => *budget = new_budget,
+        }
+        m.name = format!("{}-q{new_budget}", self.name);
+        m.validate()?;
+        Ok(m)
+    }
+
     /// Checks the combination.
     pub fn validate(&self) -> Result<()> {
         let fail = |field: &'static str, problem: String| {

@@ -45,11 +45,14 @@ impl Task {
             })
     }
 
-    /// The evaluation environment.
+    /// The evaluation environment. Episodes start in a seeded random floor cell, so the
+    /// success rate grades a policy over the whole maze (from one fixed start, as maze2d
+    /// evaluates, a deterministic policy scores only 0 or 100).
     pub fn env(self) -> envs::Result<PointMaze> {
         match self {
             Task::Maze(layout) => PointMaze::new(MazeConfig {
                 layout,
+                start: MazeStart::Random,
                 ..MazeConfig::default()
             }),
         }
@@ -125,6 +128,9 @@ pub struct ScaleSettings {
     pub retrain: RetrainSchedule,
     /// Steps of each OPRL member fit.
     pub oprl_fit_steps: usize,
+    /// Candidate segments the queries choose from (a seeded uniform subsample of the
+    /// dataset's windows; None: all of them). Bounds the cost of VD's reward inference.
+    pub max_pool: Option<usize>,
 }
 
 impl Scale {
@@ -155,9 +161,10 @@ impl Scale {
                     ..TransformerConfig::cpu()
                 },
                 retrain: RetrainSchedule::PerLabel {
-                    steps_per_label: 20,
+                    steps_per_label: 10,
                 },
-                oprl_fit_steps: 100,
+                oprl_fit_steps: 50,
+                max_pool: Some(300),
             },
             Scale::Tiny => ScaleSettings {
                 dataset_episodes: 30,
@@ -175,6 +182,7 @@ impl Scale {
                 },
                 retrain: RetrainSchedule::PerLabel { steps_per_label: 2 },
                 oprl_fit_steps: 3,
+                max_pool: Some(40),
             },
             Scale::Paper => ScaleSettings {
                 dataset_episodes: 1000,
@@ -186,6 +194,7 @@ impl Scale {
                 reward_net: TransformerConfig::paper(),
                 retrain: RetrainSchedule::PAPER,
                 oprl_fit_steps: 10_000,
+                max_pool: None,
             },
         }
     }

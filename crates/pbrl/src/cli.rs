@@ -26,7 +26,23 @@ pub struct Cli {
 pub enum Command {
     /// The whole comparison on the native point maze (no Python): every built-in method,
     /// a few seeds, CPU scale; prints the table. Resumable: re-running skips finished cells.
-    Demo(DemoArgs),
+    Demo(SweepArgs),
+    /// The modular ablation (Fig. 3/8/9): PT, PT (OB), PT (OB + VD), OPRIDE.
+    Ablate(SweepArgs),
+    /// Score against the number of queries (Fig. 4).
+    Queries {
+        /// The sweep.
+        #[command(flatten)]
+        sweep: SweepArgs,
+        /// Query budgets.
+        #[arg(long, value_delimiter = ',', default_value = "2,5,10,20")]
+        budgets: Vec<usize>,
+    },
+    /// Tables 1–3 of the paper (Meta-World, AntMaze).
+    Table {
+        /// 1 (10 Meta-World tasks), 2 (AntMaze), 3 (30 Meta-World tasks).
+        table: u8,
+    },
     /// One cell: dataset → queries → reward → IQL → evaluation, into a run directory.
     Run(RunArgs),
     /// Lists the built-in methods.
@@ -196,17 +212,20 @@ impl ChainArgs {
     }
 }
 
-/// Flags of `pbrl demo`.
+/// Flags of the sweeps (`pbrl demo`, `ablate`, `queries`).
 #[derive(Debug, Args)]
-pub struct DemoArgs {
-    /// Results directory (cells are kept; a re-run resumes).
-    #[arg(long, default_value = "results/demo")]
-    pub out: PathBuf,
+pub struct SweepArgs {
+    /// Results directory (cells are kept; a re-run resumes). Default `results/<command>`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny` (smoke test).
+    #[arg(long, default_value = "cpu")]
+    pub scale: String,
     /// Seeds per cell.
     #[arg(long, default_value_t = 2)]
     pub seeds: u64,
     /// Tasks (comma-separated).
-    #[arg(long, default_value = "maze-umaze", value_delimiter = ',')]
+    #[arg(long, default_value = "maze-umaze,maze-medium", value_delimiter = ',')]
     pub tasks: Vec<String>,
     /// Methods (comma-separated names or .json files; default: every built-in method).
     #[arg(long, value_delimiter = ',')]
@@ -246,10 +265,27 @@ fn one_thread_per_worker(workers: usize) {
     }
 }
 
-fn demo(args: &DemoArgs) -> anyhow::Result<()> {
+fn resolve_methods(names: &[&str]) -> anyhow::Result<Vec<oprl_baselines::MethodConfig>> {
+    Ok(names
+        .iter()
+        .map(|m| oprl_baselines::MethodConfig::resolve(m))
+        .collect::<Result<Vec<_>, _>>()?)
+}
+
+fn sweep(
+    command: &str,
+    args: &SweepArgs,
+    default_methods: Vec<oprl_baselines::MethodConfig>,
+    budgets: Option<&[usize]>,
+) -> anyhow::Result<()> {
     anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
-    let methods = if args.methods.is_empty() {
-        oprl_baselines::MethodConfig::built_in()?
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(command));
+    let scale: oprl_baselines::Scale = args.scale.parse()?;
+    let mut methods = if args.methods.is_empty() {
+        default_methods
     } else {
         args.methods
             .iter()
@@ -261,23 +297,31 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         .iter()
         .map(|t| oprl_baselines::Task::parse(t))
         .collect::<Result<Vec<_>, _>>()?;
+    if let Some(budgets) = budgets {
+        methods = methods
+            .iter()
+            .flat_map(|m| budgets.iter().map(move |&b| m.with_budget(b)))
+            .collect::<Result<Vec<_>, _>>()?;
+        methods.dedup_by(|a, b| a.name == b.name);
+    }
     let spec = oprl_baselines::SweepSpec {
         methods,
         tasks,
         seeds: (0..args.seeds).collect(),
-        scale: oprl_baselines::Scale::Cpu,
+        scale,
     };
     one_thread_per_worker(args.workers);
     let started = Instant::now();
     let cells = spec.cells().len();
     eprintln!(
-        "pbrl demo: {cells} cells ({} methods x {} tasks x {} seeds), scale cpu, into {}",
+        "pbrl {command}: {cells} cells ({} methods x {} tasks x {} seeds), scale {}, into {}",
         spec.methods.len(),
         spec.tasks.len(),
         spec.seeds.len(),
-        args.out.display()
+        scale.name(),
+        out.display()
     );
-    let results = oprl_baselines::run_sweep(&spec, &args.out, args.workers, &|p| {
+    let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
         eprintln!(
             "  [{}/{}] {:.0}s elapsed, about {:.0}s left",
             p.done,
@@ -286,14 +330,14 @@ fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             p.eta_seconds
         );
     })?;
-    let table = report::score_table(&results, "cpu");
-    std::fs::write(args.out.join("table.md"), &table)
-        .with_context(|| format!("writing {}", args.out.join("table.md").display()))?;
+    let table = report::score_table(&results, scale.name());
+    std::fs::write(out.join("table.md"), &table)
+        .with_context(|| format!("writing {}", out.join("table.md").display()))?;
     println!("{table}");
     eprintln!(
         "done in {:.0}s; table in {}",
         started.elapsed().as_secs_f64(),
-        args.out.join("table.md").display()
+        out.join("table.md").display()
     );
     Ok(())
 }
@@ -333,7 +377,42 @@ fn run_one(args: &RunArgs) -> anyhow::Result<()> {
 /// Runs a parsed command line.
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
-        Command::Demo(args) => demo(args),
+        Command::Demo(args) => sweep(
+            "demo",
+            args,
+            oprl_baselines::MethodConfig::built_in()?,
+            None,
+        ),
+        Command::Ablate(args) => sweep(
+            "ablate",
+            args,
+            resolve_methods(&["pt", "pt-ob", "pt-ob-vd", "opride"])?,
+            None,
+        ),
+        Command::Queries {
+            sweep: args,
+            budgets,
+        } => {
+            anyhow::ensure!(
+                budgets.iter().all(|&b| b >= 1),
+                "--budgets must be at least 1"
+            );
+            sweep(
+                "queries",
+                args,
+                resolve_methods(&["opride", "oprl", "pt"])?,
+                Some(budgets),
+            )
+        }
+        Command::Table { table } => anyhow::bail!(
+            "table {table} needs {}: not available in this build. The native point-maze \
+             comparison is `pbrl demo`; see the README for what runs without Python.",
+            match table {
+                2 => "the D4RL AntMaze files (read support is not built yet)",
+                1 | 3 => "the Meta-World simulator bridge (not built yet)",
+                _ => "a table the paper has (1, 2 or 3)",
+            }
+        ),
         Command::Run(args) => run_one(args),
         Command::Methods => {
             for m in oprl_baselines::MethodConfig::built_in()? {
