@@ -5,6 +5,14 @@ use std::path::PathBuf;
 /// Everything that can go wrong while building, reading or validating pbrl data.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    /// A file in a foreign format (pickle, npz, HDF5) that cannot be read as expected.
+    #[error("{}: {problem}", path.display())]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What was expected and what was found.
+        problem: String,
+    },
     /// A column does not have the length its declared shape requires.
     #[error("dataset column `{column}`: expected {expected} values ({shape}), found {found}")]
     ColumnLength {

@@ -14,7 +14,9 @@
 pub mod batch;
 pub mod dataset;
 pub mod error;
+pub mod interop;
 pub mod journal;
+pub mod pickle;
 pub mod preference;
 pub mod segment;
 pub mod testing;
@@ -24,7 +26,11 @@ pub use dataset::{
     DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView, Transition,
 };
 pub use error::{Error, Result};
+pub use interop::{
+    import_pt_labels, import_unirlhf_labels, FlatIndexing, ImportReport, UniRlhfLabels,
+};
 pub use journal::LabelJournal;
+pub use pickle::{read_pickle, NdArray, PyValue};
 pub use preference::{
     LabelRecord, PreferenceLabel, PreferencePair, PreferenceSet, PREFERENCE_SET_FORMAT,
     PREFERENCE_SET_VERSION,

@@ -1,0 +1,364 @@
+//! Importing preference labels written by the two most used offline PbRL codebases — the
+//! Preference Transformer (`indices*`, `label_human` pickles) and Uni-RLHF
+//! (`indices_1_*`, `indices_2_*`, `human_label_*` / `fake_label_*` pickles) — into a
+//! [`PreferenceSet`] over an [`OfflineDataset`].
+//!
+//! Both tools store segment *start indices into a flattened dataset*: D4RL's
+//! `qlearning_dataset` order, which drops every timeout step (and the dataset's last step).
+//! A segment of `L` steps starting at flat index `q` maps onto our `(episode, step, L)` when
+//! its `L` flat steps are consecutive steps of one episode; segments that cross an episode
+//! boundary in the flat array (the tools slice the flat array blindly) cannot be represented
+//! and are reported, never silently altered.
+
+use std::path::{Path, PathBuf};
+
+use crate::dataset::OfflineDataset;
+use crate::error::{Error, Result};
+use crate::pickle::{kind_name, read_pickle, PyValue};
+use crate::preference::{LabelRecord, PreferenceLabel, PreferenceSet};
+use crate::segment::{Segment, WeightedSegment};
+
+/// How the foreign tool's flat indices count transitions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FlatIndexing {
+    /// `d4rl.qlearning_dataset`: every transition except timeout steps and the last one.
+    #[default]
+    QlearningDataset,
+    /// Every transition, in dataset order.
+    Raw,
+}
+
+/// What an import did.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ImportReport {
+    /// Queries in the files.
+    pub queries: usize,
+    /// Labels imported.
+    pub imported: usize,
+    /// Of them, ties.
+    pub ties: usize,
+    /// Queries not imported: (query index, why).
+    pub skipped: Vec<(usize, String)>,
+}
+
+/// Which Uni-RLHF label set to read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UniRlhfLabels {
+    /// `human_label_*`: crowd-sourced labels.
+    Human,
+    /// `fake_label_*`: the scripted teacher's labels.
+    Scripted,
+}
+
+fn fail(path: &Path, problem: String) -> Error {
+    Error::Format {
+        path: path.to_path_buf(),
+        problem,
+    }
+}
+
+/// An integer vector from a numpy array or a list of ints.
+fn int_vector(path: &Path, v: &PyValue, what: &str) -> Result<Vec<i64>> {
+    match v {
+        PyValue::Array(a) if a.shape.len() == 1 => {
+            a.to_i64().map_err(|e| fail(path, format!("{what}: {e}")))
+        }
+        PyValue::Array(a) => Err(fail(
+            path,
+            format!("{what}: expected shape (N,), found {:?}", a.shape),
+        )),
+        PyValue::List(items) => items
+            .iter()
+            .enumerate()
+            .map(|(i, x)| match x {
+                PyValue::Int(n) => Ok(*n),
+                other => Err(fail(
+                    path,
+                    format!(
+                        "{what}: entry {i} is a {}, expected an int",
+                        kind_name(other)
+                    ),
+                )),
+            })
+            .collect(),
+        other => Err(fail(
+            path,
+            format!(
+                "{what}: expected a numpy array or a list of ints, found a {}",
+                kind_name(other)
+            ),
+        )),
+    }
+}
+
+fn find_file(dir: &Path, pred: impl Fn(&str) -> bool, what: &str) -> Result<PathBuf> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut hits: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| pred(&e.file_name().to_string_lossy()))
+        .map(|e| e.path())
+        .collect();
+    hits.sort();
+    match hits.len() {
+        1 => Ok(hits.remove(0)),
+        0 => Err(fail(dir, format!("no {what} file"))),
+        n => Err(fail(
+            dir,
+            format!("{n} {what} files; expected one ({:?})", hits),
+        )),
+    }
+}
+
+/// The raw transition index of every flat index.
+fn flat_to_raw(dataset: &OfflineDataset, indexing: FlatIndexing) -> Vec<usize> {
+    let n = dataset.len();
+    match indexing {
+        FlatIndexing::Raw => (0..n).collect(),
+        FlatIndexing::QlearningDataset => {
+            let timeouts = &dataset.columns().timeouts;
+            (0..n.saturating_sub(1)).filter(|&i| !timeouts[i]).collect()
+        }
+    }
+}
+
+struct Mapper<'a> {
+    dataset: &'a OfflineDataset,
+    flat: Vec<usize>,
+    episode_of: Vec<usize>,
+    length: usize,
+}
+
+impl<'a> Mapper<'a> {
+    fn new(dataset: &'a OfflineDataset, length: usize, indexing: FlatIndexing) -> Self {
+        let offsets = &dataset.columns().episode_offsets;
+        let mut episode_of = vec![0; dataset.len()];
+        for (e, w) in offsets.windows(2).enumerate() {
+            episode_of[w[0]..w[1]].fill(e);
+        }
+        Self {
+            flat: flat_to_raw(dataset, indexing),
+            episode_of,
+            dataset,
+            length,
+        }
+    }
+
+    /// The segment of flat start `q`: Ok(None) when it crosses an episode boundary.
+    fn segment(
+        &self,
+        path: &Path,
+        query: usize,
+        q: i64,
+    ) -> Result<std::result::Result<Segment, String>> {
+        let l = self.length;
+        if q < 0 || q as usize + l > self.flat.len() {
+            return Err(fail(
+                path,
+                format!(
+                    "query {query}: start index {q} with segment length {l} is out of range for a dataset of {} flat transitions",
+                    self.flat.len()
+                ),
+            ));
+        }
+        let (a, b) = (self.flat[q as usize], self.flat[q as usize + l - 1]);
+        let e = self.episode_of[a];
+        if b - a != l - 1 || self.episode_of[b] != e {
+            return Ok(Err(format!(
+                "segment at flat index {q} crosses an episode boundary"
+            )));
+        }
+        let start = a - self.dataset.columns().episode_offsets[e];
+        Ok(Ok(Segment::new(e, start, l)))
+    }
+}
+
+// The three columns and their files, the mapping settings and the provenance.
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    dataset: &OfflineDataset,
+    files: [&Path; 3],
+    first: &[i64],
+    second: &[i64],
+    labels: &[PreferenceLabel],
+    segment_length: usize,
+    indexing: FlatIndexing,
+    teacher: &str,
+) -> Result<(PreferenceSet, ImportReport)> {
+    if first.len() != second.len() || first.len() != labels.len() {
+        return Err(fail(
+            files[2],
+            format!(
+                "length mismatch: {} first indices ({}), {} second indices ({}), {} labels",
+                first.len(),
+                files[0].display(),
+                second.len(),
+                files[1].display(),
+                labels.len()
+            ),
+        ));
+    }
+    if segment_length == 0 {
+        return Err(fail(files[2], "segment length must be at least 1".into()));
+    }
+    let map = Mapper::new(dataset, segment_length, indexing);
+    let mut set = PreferenceSet::new();
+    let mut report = ImportReport {
+        queries: labels.len(),
+        ..ImportReport::default()
+    };
+    for (i, ((&a, &b), &label)) in first.iter().zip(second).zip(labels).enumerate() {
+        let sa = map.segment(files[0], i, a)?;
+        let sb = map.segment(files[1], i, b)?;
+        let (sa, sb) = match (sa, sb) {
+            (Ok(x), Ok(y)) => (x, y),
+            (Err(why), _) | (_, Err(why)) => {
+                report.skipped.push((i, why));
+                continue;
+            }
+        };
+        set.push(LabelRecord {
+            first: WeightedSegment::from(sa),
+            second: WeightedSegment::from(sb),
+            label,
+            dataset_hash: dataset.hash().to_string(),
+            segment_length,
+            teacher: teacher.to_string(),
+            strategy: "imported".into(),
+            round: i,
+            seed: 0,
+        })?;
+        report.imported += 1;
+        report.ties += usize::from(label == PreferenceLabel::Tie);
+    }
+    Ok((set, report))
+}
+
+fn label_of(path: &Path, i: usize, v: i64) -> Result<PreferenceLabel> {
+    match v {
+        0 => Ok(PreferenceLabel::First),
+        1 => Ok(PreferenceLabel::Second),
+        -1 => Ok(PreferenceLabel::Tie),
+        _ => Err(fail(
+            path,
+            format!("label {i} is {v}; expected 0 (first), 1 (second) or -1 (tie)"),
+        )),
+    }
+}
+
+/// Imports a Preference Transformer label directory (`indices_num*`, `indices_2_num*`,
+/// `label_human`; PT's AntMaze labels use segments of 100 steps).
+pub fn import_pt_labels(
+    dir: impl AsRef<Path>,
+    dataset: &OfflineDataset,
+    segment_length: usize,
+    indexing: FlatIndexing,
+) -> Result<(PreferenceSet, ImportReport)> {
+    let dir = dir.as_ref();
+    let f1 = find_file(
+        dir,
+        |n| n.starts_with("indices") && !n.starts_with("indices_2"),
+        "first-indices (indices_num*)",
+    )?;
+    let f2 = find_file(
+        dir,
+        |n| n.starts_with("indices_2"),
+        "second-indices (indices_2_num*)",
+    )?;
+    let fl = find_file(dir, |n| n.starts_with("label_human"), "label (label_human)")?;
+    let first = int_vector(&f1, &read_pickle(&f1)?, "first indices")?;
+    let second = int_vector(&f2, &read_pickle(&f2)?, "second indices")?;
+    let raw = int_vector(&fl, &read_pickle(&fl)?, "labels")?;
+    let labels = raw
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| label_of(&fl, i, v))
+        .collect::<Result<Vec<_>>>()?;
+    assemble(
+        dataset,
+        [&f1, &f2, &fl],
+        &first,
+        &second,
+        &labels,
+        segment_length,
+        indexing,
+        "imported:pt-human",
+    )
+}
+
+/// Imports a Uni-RLHF label directory: the `human_label_*` or `fake_label_*` file and the
+/// `indices_1_*` / `indices_2_*` files with the same suffix.
+pub fn import_unirlhf_labels(
+    dir: impl AsRef<Path>,
+    dataset: &OfflineDataset,
+    segment_length: usize,
+    which: UniRlhfLabels,
+    indexing: FlatIndexing,
+) -> Result<(PreferenceSet, ImportReport)> {
+    let dir = dir.as_ref();
+    let prefix = match which {
+        UniRlhfLabels::Human => "human_label_",
+        UniRlhfLabels::Scripted => "fake_label_",
+    };
+    let fl = find_file(dir, |n| n.starts_with(prefix), prefix)?;
+    let name = fl
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let suffix = &name[prefix.len()..];
+    let f1 = find_file(
+        dir,
+        |n| n == format!("indices_1_{suffix}"),
+        &format!("indices_1_{suffix}"),
+    )?;
+    let f2 = find_file(
+        dir,
+        |n| n == format!("indices_2_{suffix}"),
+        &format!("indices_2_{suffix}"),
+    )?;
+    let first = int_vector(&f1, &read_pickle(&f1)?, "first indices")?;
+    let second = int_vector(&f2, &read_pickle(&f2)?, "second indices")?;
+    let labels = match read_pickle(&fl)? {
+        PyValue::Array(a) if a.shape.len() == 2 && a.shape[1] == 2 => {
+            let v = a.to_f64().map_err(|e| fail(&fl, e))?;
+            v.chunks_exact(2)
+                .enumerate()
+                .map(|(i, p)| {
+                    if !(p[0].is_finite() && p[1].is_finite()) {
+                        return Err(fail(&fl, format!("label {i} is {p:?}: not finite")));
+                    }
+                    Ok(if p[0] > p[1] {
+                        PreferenceLabel::First
+                    } else if p[1] > p[0] {
+                        PreferenceLabel::Second
+                    } else {
+                        PreferenceLabel::Tie
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?
+        }
+        other => {
+            let raw = int_vector(&fl, &other, "labels")?;
+            raw.iter()
+                .enumerate()
+                .map(|(i, &v)| label_of(&fl, i, v))
+                .collect::<Result<Vec<_>>>()?
+        }
+    };
+    let teacher = match which {
+        UniRlhfLabels::Human => "imported:uni-rlhf-human",
+        UniRlhfLabels::Scripted => "imported:uni-rlhf-scripted",
+    };
+    assemble(
+        dataset,
+        [&f1, &f2, &fl],
+        &first,
+        &second,
+        &labels,
+        segment_length,
+        indexing,
+        teacher,
+    )
+}
