@@ -14,6 +14,7 @@
 pub mod batch;
 pub mod dataset;
 pub mod error;
+pub mod formats;
 pub mod interop;
 pub mod journal;
 pub mod pickle;
@@ -26,6 +27,7 @@ pub use dataset::{
     DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView, Transition,
 };
 pub use error::{Error, Result};
+pub use formats::{read_d4rl_hdf5, read_minari_hdf5, read_npz, write_d4rl_hdf5, write_npz};
 pub use interop::{
     import_pt_labels, import_unirlhf_labels, FlatIndexing, ImportReport, UniRlhfLabels,
 };

@@ -1,0 +1,192 @@
+//! Dataset file formats: files written by h5py and numpy read back exactly; our writers
+//! round-trip; malformed files give errors that name the file and the key.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use datasets::{
+    read_d4rl_hdf5, read_minari_hdf5, read_npz, write_d4rl_hdf5, write_npz, DatasetBuilder,
+    OfflineDataset, Transition,
+};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/formats")
+        .join(name)
+}
+
+fn sample() -> OfflineDataset {
+    let mut b = DatasetBuilder::new(3, 2, true);
+    for e in 0..3 {
+        for t in 0..4 {
+            let o = [e as f32, t as f32, 0.5];
+            let n = [e as f32, t as f32 + 1.0, 0.5];
+            b.push(Transition {
+                observation: &o,
+                action: &[0.1 * t as f32, -0.2],
+                next_observation: &n,
+                reward: Some(t as f32),
+                terminal: e == 1 && t == 3,
+                timeout: e != 1 && t == 3,
+            })
+            .unwrap();
+        }
+        b.end_episode();
+    }
+    b.finish("sample", serde_json::json!({"k": 1})).unwrap()
+}
+
+#[test]
+fn h5py_and_numpy_files_in_the_d4rl_layout_read_exactly() {
+    for ds in [
+        read_d4rl_hdf5(fixture("d4rl_h5py.hdf5")).unwrap(),
+        read_npz(fixture("d4rl_numpy.npz")).unwrap(),
+    ] {
+        let c = ds.columns();
+        // 12 rows: terminal at 4, timeouts at 8 and 11 without next_observations, so the two
+        // timeout steps are dropped (as d4rl.qlearning_dataset does).
+        assert_eq!(ds.len(), 10);
+        assert_eq!(c.episode_offsets, vec![0, 5, 8, 10]);
+        assert!(c.terminals[4] && !c.terminals[3]);
+        assert!(c.timeouts[7] && c.timeouts[9]);
+        assert_eq!(c.rewards.as_ref().unwrap()[..5], [0.0, 0.5, 1.0, 1.5, 2.0]);
+        // The next observation is the following row inside an episode.
+        assert_eq!(c.next_observations[..3], c.observations[3..6]);
+        assert_eq!(
+            ds.metadata().recipe["dropped_timeout_steps_without_next_observation"],
+            2
+        );
+    }
+    let a = read_d4rl_hdf5(fixture("d4rl_h5py.hdf5")).unwrap();
+    let b = read_npz(fixture("d4rl_numpy.npz")).unwrap();
+    assert_eq!(a.columns().observations, b.columns().observations);
+}
+
+#[test]
+fn minari_episodes_read_with_next_observations_from_their_t_plus_one_rows() {
+    let ds = read_minari_hdf5(fixture("minari_h5py.hdf5")).unwrap();
+    let c = ds.columns();
+    assert_eq!(c.episode_offsets, vec![0, 3, 7]);
+    assert!(c.terminals[2] && !c.timeouts[2]);
+    assert!(c.timeouts[6] && !c.terminals[6]);
+    assert_eq!(c.next_observations[..3], c.observations[3..6]);
+}
+
+#[test]
+fn our_writers_round_trip_every_column() {
+    let ds = sample();
+    let dir = tempfile::tempdir().unwrap();
+    let h5 = dir.path().join("d.hdf5");
+    write_d4rl_hdf5(&ds, &h5).unwrap();
+    for compressed in [false, true] {
+        let npz = dir.path().join(format!("d{compressed}.npz"));
+        write_npz(&ds, &npz, compressed).unwrap();
+        let back = read_npz(&npz).unwrap();
+        assert_eq!(back.columns(), ds.columns(), "npz compressed={compressed}");
+        assert_eq!(back.hash(), ds.hash());
+    }
+    let back = read_d4rl_hdf5(&h5).unwrap();
+    assert_eq!(back.columns(), ds.columns());
+    assert_eq!(back.hash(), ds.hash());
+}
+
+#[test]
+fn malformed_files_give_errors_naming_file_and_key() {
+    let ds = sample();
+    let dir = tempfile::tempdir().unwrap();
+    // Truncated files.
+    let h5 = dir.path().join("t.hdf5");
+    write_d4rl_hdf5(&ds, &h5).unwrap();
+    let bytes = std::fs::read(&h5).unwrap();
+    std::fs::write(&h5, &bytes[..bytes.len() / 3]).unwrap();
+    let err = read_d4rl_hdf5(&h5).unwrap_err().to_string();
+    assert!(err.contains("t.hdf5"), "{err}");
+    let npz = dir.path().join("t.npz");
+    write_npz(&ds, &npz, true).unwrap();
+    let bytes = std::fs::read(&npz).unwrap();
+    std::fs::write(&npz, &bytes[..bytes.len() / 2]).unwrap();
+    let err = read_npz(&npz).unwrap_err().to_string();
+    assert!(err.contains("t.npz"), "{err}");
+    // A missing key and a length mismatch, via numpy-layout archives we assemble by hand.
+    let write_members = |name: &str, members: &[(&str, &str, Vec<usize>, Vec<u8>)]| -> PathBuf {
+        use std::io::Write;
+        let p = dir.path().join(name);
+        let mut zw = zip::ZipWriter::new(std::fs::File::create(&p).unwrap());
+        for (key, descr, shape, data) in members {
+            zw.start_file(
+                format!("{key}.npy"),
+                zip::write::SimpleFileOptions::default(),
+            )
+            .unwrap();
+            let shape_text = if shape.len() == 1 {
+                format!("({},)", shape[0])
+            } else {
+                format!("({}, {})", shape[0], shape[1])
+            };
+            let header = format!(
+                "{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}\n"
+            );
+            zw.write_all(b"\x93NUMPY\x01\x00").unwrap();
+            zw.write_all(&(header.len() as u16).to_le_bytes()).unwrap();
+            zw.write_all(header.as_bytes()).unwrap();
+            zw.write_all(data).unwrap();
+        }
+        zw.finish().unwrap();
+        p
+    };
+    let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let p = write_members(
+        "missing.npz",
+        &[("observations", "<f4", vec![2, 1], f32s(&[0.0, 1.0]))],
+    );
+    let err = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        err.contains("missing.npz") && err.contains("missing key `actions`"),
+        "{err}"
+    );
+    let p = write_members(
+        "short.npz",
+        &[
+            ("observations", "<f4", vec![2, 1], f32s(&[0.0, 1.0])),
+            ("actions", "<f4", vec![3, 1], f32s(&[0.0, 1.0, 2.0])),
+            ("terminals", "|b1", vec![2], vec![0, 0]),
+            ("timeouts", "|b1", vec![2], vec![0, 1]),
+        ],
+    );
+    let err = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        err.contains("key `actions`: expected shape [2, d], found [3, 1]"),
+        "{err}"
+    );
+    // A wrong dtype.
+    let p = write_members(
+        "dtype.npz",
+        &[("observations", "<U3", vec![1, 1], vec![0; 12])],
+    );
+    let err = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        err.contains("observations.npy") && err.contains("dtype"),
+        "{err}"
+    );
+    // NaN.
+    let p = write_members(
+        "nan.npz",
+        &[
+            ("observations", "<f4", vec![2, 1], f32s(&[0.0, f32::NAN])),
+            ("actions", "<f4", vec![2, 1], f32s(&[0.0, 1.0])),
+            ("terminals", "|b1", vec![2], vec![0, 0]),
+            ("timeouts", "|b1", vec![2], vec![0, 1]),
+            ("next_observations", "<f4", vec![2, 1], f32s(&[1.0, 2.0])),
+        ],
+    );
+    let err = read_npz(&p).unwrap_err().to_string();
+    assert!(
+        err.contains("nan.npz") && err.contains("not finite"),
+        "{err}"
+    );
+    // Not a file at all.
+    assert!(read_d4rl_hdf5(dir.path().join("nope.hdf5"))
+        .unwrap_err()
+        .to_string()
+        .contains("nope.hdf5"));
+}
