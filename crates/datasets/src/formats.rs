@@ -153,34 +153,35 @@ fn h5_array(path: &Path, file: &File, key: &str) -> Result<Option<Array>> {
         .into_iter()
         .map(|d| d as usize)
         .collect();
-    let values: Vec<f32> =
-        match ds.dtype().map_err(err)? {
-            DType::F32 => ds.read_f32().map_err(err)?,
-            DType::F64 => ds
-                .read_f64()
-                .map_err(err)?
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-            DType::U8 | DType::I8 | DType::Enum(_) => ds
-                .read_u8()
-                .map_err(err)?
-                .into_iter()
-                .map(f32::from)
-                .collect(),
-            DType::I32 | DType::I64 | DType::I16 | DType::U16 | DType::U32 => ds
-                .read_i64()
-                .map_err(err)?
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-            other => return Err(fail(
+    let values: Vec<f32> = match ds.dtype().map_err(err)? {
+        DType::F32 => ds.read_f32().map_err(err)?,
+        DType::F64 => ds
+            .read_f64()
+            .map_err(err)?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect(),
+        DType::U8 | DType::I8 | DType::Enum(_) => ds
+            .read_u8()
+            .map_err(err)?
+            .into_iter()
+            .map(f32::from)
+            .collect(),
+        DType::I32 | DType::I64 | DType::I16 | DType::U16 | DType::U32 => ds
+            .read_i64()
+            .map_err(err)?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect(),
+        other => {
+            return Err(fail(
                 path,
                 format!(
                     "key `{key}`: expected a float, integer or bool dataset, found dtype {other:?}"
                 ),
-            )),
-        };
+            ))
+        }
+    };
     let expected: usize = shape.iter().product();
     if values.len() != expected {
         return Err(fail(

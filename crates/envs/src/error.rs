@@ -25,6 +25,15 @@ pub enum Error {
         /// Count found.
         found: usize,
     },
+    /// The simulator process failed (died, hung, or reported an error).
+    #[error("simulator: {message}")]
+    Simulator {
+        /// What happened.
+        message: String,
+        /// Whether restarting and retrying the episode may succeed (a crash or hang, not a
+        /// bad request).
+        retryable: bool,
+    },
     /// An error from the data layer.
     #[error(transparent)]
     Data(#[from] datasets::Error),

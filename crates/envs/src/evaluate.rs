@@ -69,6 +69,9 @@ pub struct EvalReport {
     pub seconds: f64,
 }
 
+/// Attempts per episode when the simulator fails in a retryable way.
+pub const MAX_TRIES: usize = 3;
+
 /// Runs one episode.
 pub fn run_episode(
     env: &mut dyn Env,
@@ -146,12 +149,27 @@ where
                     if i >= config.episodes {
                         break;
                     }
-                    let r = run_episode(
-                        &mut env,
-                        policy,
-                        config.seed + i as u64,
-                        config.deterministic,
-                    );
+                    let seed = config.seed + i as u64;
+                    let mut r = run_episode(&mut env, policy, seed, config.deterministic);
+                    // A simulator that died or hung was restarted: retry the episode.
+                    let mut tries = 1;
+                    while tries < MAX_TRIES
+                        && matches!(
+                            r,
+                            Err(Error::Simulator {
+                                retryable: true,
+                                ..
+                            })
+                        )
+                    {
+                        tracing::warn!(
+                            episode = i,
+                            tries,
+                            "retrying an episode after a simulator failure"
+                        );
+                        r = run_episode(&mut env, policy, seed, config.deterministic);
+                        tries += 1;
+                    }
                     *slots[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
                 }
             });
@@ -240,6 +258,64 @@ mod tests {
         assert_eq!(one.episodes, two.episodes);
         let err = evaluate(make, &expert, &EvalConfig { episodes: 0, ..cfg }).unwrap_err();
         assert!(err.to_string().contains("episodes"));
+    }
+
+    /// Fails with a retryable simulator error at step 3 of its first episode.
+    struct Flaky {
+        inner: PointMaze,
+        steps: usize,
+        failed: bool,
+    }
+
+    impl Env for Flaky {
+        fn name(&self) -> String {
+            "flaky".into()
+        }
+        fn observation_space(&self) -> crate::BoxSpace {
+            self.inner.observation_space()
+        }
+        fn action_space(&self) -> crate::BoxSpace {
+            self.inner.action_space()
+        }
+        fn max_episode_steps(&self) -> usize {
+            self.inner.max_episode_steps()
+        }
+        fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
+            self.steps = 0;
+            self.inner.reset(seed)
+        }
+        fn step(&mut self, action: &[f32]) -> Result<crate::Step> {
+            self.steps += 1;
+            if self.steps == 3 && !self.failed {
+                self.failed = true;
+                return Err(Error::Simulator {
+                    message: "killed".into(),
+                    retryable: true,
+                });
+            }
+            self.inner.step(action)
+        }
+    }
+
+    #[test]
+    fn an_episode_hit_by_a_simulator_failure_is_retried_whole() {
+        let make_ok = || PointMaze::new(MazeConfig::default());
+        let expert = WaypointController::to_goal(make_ok().unwrap().map().clone());
+        let cfg = EvalConfig {
+            episodes: 3,
+            threads: 1,
+            ..EvalConfig::default()
+        };
+        let clean = evaluate(make_ok, &expert, &cfg).unwrap();
+        let make = || {
+            Ok(Flaky {
+                inner: PointMaze::new(MazeConfig::default())?,
+                steps: 0,
+                failed: false,
+            })
+        };
+        let retried = evaluate(make, &expert, &cfg).unwrap();
+        assert_eq!(retried.episodes, clean.episodes);
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod error;
 pub mod evaluate;
 pub mod maze;
 pub mod policy;
+pub mod sim;
 pub mod tabular;
 
 pub use chain::{ChainConfig, ChainMdp};

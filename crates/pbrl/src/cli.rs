@@ -47,6 +47,9 @@ pub enum Command {
     Run(RunArgs),
     /// Lists the built-in methods.
     Methods,
+    /// The Python simulator environment (Meta-World) behind the bridge.
+    #[command(subcommand)]
+    Sim(SimCommand),
     /// Markdown table (mean ± std over seeds) of a results directory.
     Report {
         /// A directory written by `pbrl demo` or `pbrl run`.
@@ -235,6 +238,18 @@ pub struct SweepArgs {
     pub workers: usize,
 }
 
+/// `pbrl sim` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Creates the simulator venv under the cache directory (`$PBRL_CACHE`, default
+    /// `~/.cache/pbrl`) with the pinned packages; reuses it when up to date.
+    Setup {
+        /// The interpreter that creates the venv.
+        #[arg(long, default_value = "python3")]
+        python: String,
+    },
+}
+
 /// Flags of `pbrl run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -414,6 +429,13 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             }
         ),
         Command::Run(args) => run_one(args),
+        Command::Sim(SimCommand::Setup { python }) => {
+            let cache = envs::sim::cache_dir();
+            let py = envs::sim::setup(&cache, python, &|m| eprintln!("pbrl sim setup: {m}"))?;
+            println!("simulator python: {}", py.display());
+            println!("use it with PBRL_SIM_PYTHON={}", py.display());
+            Ok(())
+        }
         Command::Methods => {
             for m in oprl_baselines::MethodConfig::built_in()? {
                 println!("{:<12} {}", m.name, m.description);

@@ -1,0 +1,147 @@
+"""pbrl's simulator server: hosts Gymnasium environments (Meta-World MT1 tasks) for the Rust
+side over stdin/stdout with a compact binary protocol. Never started by hand: the `envs`
+crate's `SimBridge` spawns it with the venv that `pbrl sim setup` creates.
+
+Frames, little-endian: request  = u32 length, u8 op, payload
+                       response = u32 length, u8 status (0 ok, 1 error), payload
+ops: 1 CREATE  (JSON {"kind", "task", "seed", "num_envs"}) -> JSON spec
+     2 RESET   (u64 seed per env)                          -> f32 obs [n, obs]
+     3 STEP    (f32 actions [n, act])                      -> f32 obs, f32 reward [n],
+                                                              u8 terminated, truncated, success [n]
+     4 EXPERT  (f32 obs [n, obs])                          -> f32 actions of the scripted policy
+     5 CLOSE   ()                                          -> ()
+"""
+import json
+import os
+import struct
+import sys
+import warnings
+
+warnings.filterwarnings("ignore")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+STDIN = sys.stdin.buffer
+STDOUT = sys.stdout.buffer
+
+
+def read_exact(n):
+    buf = b""
+    while len(buf) < n:
+        chunk = STDIN.read(n - len(buf))
+        if not chunk:
+            sys.exit(0)
+        buf += chunk
+    return buf
+
+
+def reply(status, payload=b""):
+    STDOUT.write(struct.pack("<IB", len(payload) + 1, status) + payload)
+    STDOUT.flush()
+
+
+def policy_class(task):
+    import metaworld.policies as policies
+
+    key = "sawyer" + task.replace("-v3", "v3").replace("-", "") + "policy"
+    for name in dir(policies):
+        if name.lower() == key:
+            return getattr(policies, name)
+    # A few policy names differ from the task names (e.g. peg-insert-side).
+    stem = task.replace("-v3", "").replace("-", "")
+    for name in dir(policies):
+        low = name.lower()
+        if low.endswith("v3policy") and low.startswith("sawyer") and stem[:6] in low:
+            return getattr(policies, name)
+    raise ValueError(f"no scripted policy for {task}")
+
+
+class MetaWorld:
+    def __init__(self, task, seed, num_envs):
+        import metaworld
+
+        self.mt1 = metaworld.MT1(task, seed=seed)
+        self.envs = []
+        for _ in range(num_envs):
+            env = self.mt1.train_classes[task]()
+            env.set_task(self.mt1.train_tasks[0])
+            self.envs.append(env)
+        self.tasks = self.mt1.train_tasks
+        self.policy = policy_class(task)()
+        env = self.envs[0]
+        self.spec = {
+            "obs_dim": int(env.observation_space.shape[0]),
+            "act_dim": int(env.action_space.shape[0]),
+            "max_episode_steps": int(env.max_path_length),
+            "act_low": [float(x) for x in env.action_space.low],
+            "act_high": [float(x) for x in env.action_space.high],
+            "obs_low": [float(x) if np.isfinite(x) else -1e6 for x in env.observation_space.low],
+            "obs_high": [float(x) if np.isfinite(x) else 1e6 for x in env.observation_space.high],
+            "tasks": len(self.tasks),
+        }
+
+    def reset(self, seeds):
+        out = []
+        for env, seed in zip(self.envs, seeds):
+            # Cycle the task's seeded goal configurations with the episode seed.
+            env.set_task(self.tasks[int(seed) % len(self.tasks)])
+            obs, _ = env.reset(seed=int(seed))
+            out.append(np.asarray(obs, dtype=np.float32))
+        return np.stack(out)
+
+    def step(self, actions):
+        obs, rew, term, trunc, succ = [], [], [], [], []
+        for env, a in zip(self.envs, actions):
+            o, r, te, tr, info = env.step(a)
+            obs.append(np.asarray(o, dtype=np.float32))
+            rew.append(r)
+            term.append(te)
+            trunc.append(tr)
+            succ.append(bool(info.get("success", 0.0)))
+        return (
+            np.stack(obs),
+            np.asarray(rew, np.float32),
+            np.asarray(term, np.uint8),
+            np.asarray(trunc, np.uint8),
+            np.asarray(succ, np.uint8),
+        )
+
+    def expert(self, obs):
+        return np.stack([np.asarray(self.policy.get_action(o), np.float32) for o in obs])
+
+
+def main():
+    sim = None
+    while True:
+        (length,) = struct.unpack("<I", read_exact(4))
+        frame = read_exact(length)
+        op, payload = frame[0], frame[1:]
+        try:
+            if op == 1:
+                req = json.loads(payload.decode())
+                if req.get("kind") != "metaworld":
+                    raise ValueError(f"unknown simulator kind {req.get('kind')!r}")
+                sim = MetaWorld(req["task"], int(req.get("seed", 0)), int(req.get("num_envs", 1)))
+                reply(0, json.dumps(sim.spec).encode())
+            elif op == 2:
+                seeds = np.frombuffer(payload, dtype="<u8")
+                reply(0, sim.reset(seeds).astype("<f4").tobytes())
+            elif op == 3:
+                acts = np.frombuffer(payload, dtype="<f4").reshape(len(sim.envs), -1)
+                parts = sim.step(acts)
+                reply(0, b"".join(p.astype(p.dtype.newbyteorder("<")).tobytes() for p in parts))
+            elif op == 4:
+                obs = np.frombuffer(payload, dtype="<f4").reshape(len(sim.envs), -1)
+                reply(0, sim.expert(obs).astype("<f4").tobytes())
+            elif op == 5:
+                reply(0)
+                return
+            else:
+                raise ValueError(f"unknown op {op}")
+        except Exception as e:  # the Rust side reports it with the op
+            reply(1, f"{type(e).__name__}: {e}".encode())
+
+
+if __name__ == "__main__":
+    main()
