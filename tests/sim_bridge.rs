@@ -83,3 +83,35 @@ fn a_scripted_push_episode_succeeds_and_a_killed_simulator_is_restarted() {
         .to_string();
     assert!(err.contains("no-such-task-v3"), "{err}");
 }
+
+#[test]
+fn generated_metaworld_data_is_seeded_and_reads_back_identically() {
+    let Some(py) = python() else { return };
+    let cfg = envs::sim::MetaWorldDatagenConfig {
+        task: "push-v3".into(),
+        episodes: 2,
+        seed: 3,
+        workers: 2,
+        ..Default::default()
+    };
+    let a = envs::sim::generate_metaworld_dataset(&cfg, &py, &|_, _| {}).unwrap();
+    assert_eq!(a.dataset.num_episodes(), 2);
+    assert_eq!(a.dataset.len(), 1000);
+    assert_eq!(a.dataset.obs_dim(), 39);
+    let b = envs::sim::generate_metaworld_dataset(
+        &envs::sim::MetaWorldDatagenConfig { workers: 1, ..cfg },
+        &py,
+        &|_, _| {},
+    )
+    .unwrap();
+    assert_eq!(
+        a.dataset.hash(),
+        b.dataset.hash(),
+        "same seed, same data, whatever the workers"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("push.hdf5");
+    datasets::write_d4rl_hdf5(&a.dataset, &path).unwrap();
+    let back = datasets::read_d4rl_hdf5(&path).unwrap();
+    assert_eq!(back.columns(), a.dataset.columns());
+}
