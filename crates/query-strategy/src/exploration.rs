@@ -162,12 +162,7 @@ impl QueryStrategy for PairwiseExploration {
         ctx: &QueryContext<'_>,
         rng: &mut StdRng,
     ) -> Result<Option<PreferencePair>> {
-        if ctx.pool.len() < 2 {
-            return Err(Error::Pool(format!(
-                "needs at least 2 candidate segments, found {}",
-                ctx.pool.len()
-            )));
-        }
+        crate::strategy::check_pool(ctx.pool)?;
         let mut model = LinearRewardModel::new(
             self.config.linear.clone(),
             ctx.dataset.obs_dim(),

@@ -320,12 +320,7 @@ impl QueryStrategy for OprideStrategy {
         ctx: &QueryContext<'_>,
         rng: &mut StdRng,
     ) -> Result<Option<PreferencePair>> {
-        if ctx.pool.len() < 2 {
-            return Err(Error::Pool(format!(
-                "needs at least 2 candidate segments, found {}",
-                ctx.pool.len()
-            )));
-        }
+        crate::strategy::check_pool(ctx.pool)?;
         if self.augmented.is_none() {
             self.augmented = Some(self.augmented_pool(ctx.pool, rng));
         }

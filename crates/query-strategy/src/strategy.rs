@@ -42,6 +42,17 @@ pub trait QueryStrategy {
     }
 }
 
+/// The candidate pool must hold at least two segments to form a pair.
+pub(crate) fn check_pool(pool: &[Segment]) -> Result<()> {
+    if pool.len() < 2 {
+        return Err(Error::Pool(format!(
+            "needs at least 2 candidate segments, found {}",
+            pool.len()
+        )));
+    }
+    Ok(())
+}
+
 /// True when `pair` (in either order) is among `asked`.
 pub fn already_asked(asked: &[PreferencePair], pair: &PreferencePair) -> bool {
     asked.iter().any(|p| {
@@ -114,12 +125,7 @@ impl QueryStrategy for UniformStrategy {
         rng: &mut StdRng,
     ) -> Result<Option<PreferencePair>> {
         let pool = ctx.pool;
-        if pool.len() < 2 {
-            return Err(Error::Pool(format!(
-                "needs at least 2 candidate segments, found {}",
-                pool.len()
-            )));
-        }
+        check_pool(pool)?;
         for _ in 0..REJECTION_TRIES {
             let (a, b) = self.random_pair(pool, rng);
             let pair = PreferencePair {
