@@ -46,6 +46,7 @@ fn score(config: IqlConfig, steps: u64) -> f64 {
     .unwrap()
     .score
 }
+// ANCHOR_END: maze_iql
 
 #[test]
 fn iql_solves_the_umaze_from_mixed_data_where_behaviour_cloning_does_not() {

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use envs::sim::MetaWorldEnv;
+use envs::sim::{SimEnv, SimTask};
 use envs::Env;
 
 fn python() -> Option<PathBuf> {
@@ -24,7 +24,7 @@ fn python() -> Option<PathBuf> {
 
 /// Runs the scripted expert for one episode; returns (success at any step, steps).
 fn expert_episode(
-    env: &mut MetaWorldEnv,
+    env: &mut SimEnv,
     seed: u64,
     kill_at: Option<usize>,
 ) -> envs::Result<(bool, usize)> {
@@ -54,7 +54,7 @@ fn expert_episode(
 #[test]
 fn a_scripted_push_episode_succeeds_and_a_killed_simulator_is_restarted() {
     let Some(py) = python() else { return };
-    let mut env = MetaWorldEnv::new("push-v3", 0, &py).unwrap();
+    let mut env = SimEnv::metaworld("push-v3", 0, &py).unwrap();
     assert_eq!(env.spec().obs_dim, 39);
     assert_eq!(env.spec().act_dim, 4);
     assert_eq!(env.max_episode_steps(), 500);
@@ -77,7 +77,7 @@ fn a_scripted_push_episode_succeeds_and_a_killed_simulator_is_restarted() {
     assert!(ok);
     assert_eq!(env.restarts, 1);
     // A bad request is an error that names it, not a crash.
-    let err = MetaWorldEnv::new("no-such-task-v3", 0, &py)
+    let err = SimEnv::metaworld("no-such-task-v3", 0, &py)
         .err()
         .unwrap()
         .to_string();
@@ -114,4 +114,67 @@ fn generated_metaworld_data_is_seeded_and_reads_back_identically() {
     datasets::write_d4rl_hdf5(&a.dataset, &path).unwrap();
     let back = datasets::read_d4rl_hdf5(&path).unwrap();
     assert_eq!(back.columns(), a.dataset.columns());
+}
+
+#[test]
+fn batched_stepping_matches_one_environment_per_call() {
+    let Some(py) = python() else { return };
+    let (n, steps) = (3usize, 40usize);
+    let mut batched = SimEnv::new(SimTask::metaworld("push-v3", 0), n, &py).unwrap();
+    let ad = batched.spec().act_dim;
+    let seeds: Vec<u64> = (0..n as u64).map(|i| 10 + i).collect();
+    let mut obs = batched.reset_all(&seeds).unwrap();
+    let action = |t: usize, i: usize| -> Vec<f32> {
+        (0..ad)
+            .map(|k| (((t * 7 + i * 3 + k) % 11) as f32 / 5.0) - 1.0)
+            .collect()
+    };
+    let mut trace = vec![Vec::new(); n];
+    for t in 0..steps {
+        let actions: Vec<f32> = (0..n).flat_map(|i| action(t, i)).collect();
+        for (i, s) in batched.step_all(&actions).unwrap().into_iter().enumerate() {
+            trace[i].push(s.reward);
+        }
+    }
+    obs.truncate(batched.spec().obs_dim);
+    // The Env interface refuses a multi-environment server rather than step one copy.
+    assert!(batched.reset(0).is_err());
+    for i in 0..n {
+        let mut single = SimEnv::metaworld("push-v3", 0, &py).unwrap();
+        let o = single.reset(seeds[i]).unwrap();
+        if i == 0 {
+            assert_eq!(o, obs, "same seed, same first observation");
+        }
+        let rewards: Vec<f32> = (0..steps)
+            .map(|t| single.step(&action(t, i)).unwrap().reward)
+            .collect();
+        assert_eq!(rewards, trace[i], "copy {i} steps like a lone environment");
+    }
+}
+
+#[test]
+fn gymnasium_robotics_mazes_run_through_the_bridge() {
+    let Some(py) = python() else { return };
+    for (id, act_dim) in [("PointMaze_UMaze-v3", 2usize), ("AntMaze_UMaze-v4", 8)] {
+        let mut env = SimEnv::new(SimTask::gymnasium(id), 2, &py).unwrap();
+        let spec = env.spec().clone();
+        assert_eq!(spec.act_dim, act_dim, "{id}");
+        assert_eq!(
+            spec.obs_keys,
+            ["achieved_goal", "observation", "desired_goal"],
+            "{id}"
+        );
+        let obs = env.reset_all(&[0, 1]).unwrap();
+        assert_eq!(obs.len(), 2 * spec.obs_dim);
+        let steps = env.step_all(&vec![0.1; 2 * act_dim]).unwrap();
+        assert_eq!(steps.len(), 2);
+        assert!(steps
+            .iter()
+            .all(|s| s.observation.len() == spec.obs_dim
+                && s.observation.iter().all(|x| x.is_finite())));
+        // No scripted expert outside Meta-World: a clear error, and the server lives on.
+        let err = env.expert_action(&obs).unwrap_err().to_string();
+        assert!(err.contains("no scripted expert"), "{err}");
+        assert_eq!(env.step_all(&vec![0.0; 2 * act_dim]).unwrap().len(), 2);
+    }
 }

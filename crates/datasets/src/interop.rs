@@ -362,3 +362,204 @@ pub fn import_unirlhf_labels(
         teacher,
     )
 }
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ExportReport {
+    /// Files written.
+    pub files: Vec<PathBuf>,
+    /// Labels written.
+    pub exported: usize,
+    /// Labels not written: (record index, why). The tools' formats hold unweighted segments
+    /// of one length that do not cross their flat indexing's gaps; anything else is listed
+    /// here, never altered.
+    pub skipped: Vec<(usize, String)>,
+}
+
+/// The columns the foreign formats store.
+struct FlatColumns {
+    first: Vec<i64>,
+    second: Vec<i64>,
+    answer: Vec<i64>,
+    length: usize,
+}
+
+/// The flat start indices and the labels (0 first, 1 second, −1 tie) of every record the
+/// foreign formats can hold.
+fn flat_columns(
+    labels: &PreferenceSet,
+    dataset: &OfflineDataset,
+    indexing: FlatIndexing,
+) -> Result<(FlatColumns, ExportReport)> {
+    labels.validate_for(dataset)?;
+    let mut raw_to_flat = vec![None; dataset.len()];
+    for (q, &raw) in flat_to_raw(dataset, indexing).iter().enumerate() {
+        raw_to_flat[raw] = Some(q as i64);
+    }
+    let length = labels.records().first().map_or(0, |r| r.segment_length);
+    let offsets = &dataset.columns().episode_offsets;
+    let start = |item: &WeightedSegment| -> std::result::Result<i64, String> {
+        if item.weights.is_some() {
+            return Err(
+                "a weighted item (random weights) has no representation in these formats".into(),
+            );
+        }
+        let s = item.segment;
+        let a = offsets[s.episode] + s.start;
+        match (raw_to_flat[a], raw_to_flat[a + s.length - 1]) {
+            (Some(q), Some(last)) if last - q == s.length as i64 - 1 => Ok(q),
+            _ => Err(format!(
+                "segment {s:?} includes a step the flat indexing drops (a timeout or the last step)"
+            )),
+        }
+    };
+    let (mut first, mut second, mut answer) = (Vec::new(), Vec::new(), Vec::new());
+    let mut report = ExportReport::default();
+    for (i, r) in labels.records().iter().enumerate() {
+        if r.segment_length != length {
+            report.skipped.push((
+                i,
+                format!(
+                    "segment length {} differs from the first label's {length}",
+                    r.segment_length
+                ),
+            ));
+            continue;
+        }
+        match (start(&r.first), start(&r.second)) {
+            (Ok(a), Ok(b)) => {
+                first.push(a);
+                second.push(b);
+                answer.push(match r.label {
+                    PreferenceLabel::First => 0,
+                    PreferenceLabel::Second => 1,
+                    PreferenceLabel::Tie => -1,
+                });
+            }
+            (Err(why), _) | (_, Err(why)) => report.skipped.push((i, why)),
+        }
+    }
+    report.exported = answer.len();
+    Ok((
+        FlatColumns {
+            first,
+            second,
+            answer,
+            length,
+        },
+        report,
+    ))
+}
+
+fn write_array(path: PathBuf, values: &[i64], wide: bool, report: &mut ExportReport) -> Result<()> {
+    let array = crate::pickle::NdArray::from_i64(values, wide).map_err(|e| fail(&path, e))?;
+    crate::pickle::write_pickle(&PyValue::Array(array), &path)?;
+    report.files.push(path);
+    Ok(())
+}
+
+/// Exports labels as a Preference Transformer label directory: `indices_num<N>` and
+/// `indices_2_num<N>` (numpy int32 start indices into the flat dataset) and `label_human`
+/// (a list of ints: 0 first, 1 second, −1 tie), the files [`import_pt_labels`] reads.
+pub fn export_pt_labels(
+    labels: &PreferenceSet,
+    dataset: &OfflineDataset,
+    dir: impl AsRef<Path>,
+    indexing: FlatIndexing,
+) -> Result<ExportReport> {
+    let dir = dir.as_ref();
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let (
+        FlatColumns {
+            first,
+            second,
+            answer,
+            ..
+        },
+        mut report,
+    ) = flat_columns(labels, dataset, indexing)?;
+    let n = answer.len();
+    write_array(
+        dir.join(format!("indices_num{n}")),
+        &first,
+        false,
+        &mut report,
+    )?;
+    write_array(
+        dir.join(format!("indices_2_num{n}")),
+        &second,
+        false,
+        &mut report,
+    )?;
+    let list = PyValue::List(answer.iter().map(|&v| PyValue::Int(v)).collect());
+    let path = dir.join("label_human");
+    crate::pickle::write_pickle(&list, &path)?;
+    report.files.push(path);
+    Ok(report)
+}
+
+/// Exports labels as a Uni-RLHF label set: `indices_1_<suffix>.pkl`, `indices_2_<suffix>.pkl`
+/// and `human_label_<suffix>.pkl` (numpy int64; 0 first, 1 second, −1 tie), with
+/// `suffix = domain_<domain>_env_<env>_num_<N>_len_<L>_<id>`, the files
+/// [`import_unirlhf_labels`] reads. `id` is derived from the labels and the dataset, so the
+/// same export gives the same names.
+pub fn export_unirlhf_labels(
+    labels: &PreferenceSet,
+    dataset: &OfflineDataset,
+    dir: impl AsRef<Path>,
+    domain: &str,
+    env: &str,
+    indexing: FlatIndexing,
+) -> Result<ExportReport> {
+    let dir = dir.as_ref();
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let (
+        FlatColumns {
+            first,
+            second,
+            answer,
+            length,
+        },
+        mut report,
+    ) = flat_columns(labels, dataset, indexing)?;
+    let fnv = |seed: u64, bytes: &[u8]| {
+        bytes.iter().fold(seed, |h, &b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    };
+    let text = labels.to_json();
+    let id = format!(
+        "{:016x}{:016x}",
+        fnv(0xcbf2_9ce4_8422_2325, text.as_bytes()),
+        fnv(0x8422_2325_cbf2_9ce4, dataset.hash().as_bytes())
+    );
+    let suffix = format!(
+        "domain_{domain}_env_{env}_num_{}_len_{length}_{id}.pkl",
+        answer.len()
+    );
+    write_array(
+        dir.join(format!("indices_1_{suffix}")),
+        &first,
+        true,
+        &mut report,
+    )?;
+    write_array(
+        dir.join(format!("indices_2_{suffix}")),
+        &second,
+        true,
+        &mut report,
+    )?;
+    write_array(
+        dir.join(format!("human_label_{suffix}")),
+        &answer,
+        true,
+        &mut report,
+    )?;
+    Ok(report)
+}

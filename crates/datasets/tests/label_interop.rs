@@ -188,3 +188,116 @@ fn malformed_and_mismatched_files_give_errors_naming_the_file() {
         .to_string();
     assert!(err.contains("no second-indices"), "{err}");
 }
+
+/// The real PT labels imported onto a dataset, then exported and imported again: the same
+/// label set, in the files the tools read.
+#[test]
+fn exported_labels_import_back_identically_in_both_formats() {
+    use datasets::{export_pt_labels, export_unirlhf_labels, WeightedSegment};
+    let ds = dataset(1000, 1000);
+    let (set, _) = import_pt_labels(
+        data("pt-antmaze-medium-play-v2"),
+        &ds,
+        100,
+        FlatIndexing::QlearningDataset,
+    )
+    .unwrap();
+    let same = |a: &datasets::PreferenceSet, b: &datasets::PreferenceSet| {
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.records().iter().zip(b.records()) {
+            assert_eq!(
+                (&x.first, &x.second, x.label),
+                (&y.first, &y.second, y.label)
+            );
+        }
+    };
+    let out = tempfile::tempdir().unwrap();
+    let pt = out.path().join("pt");
+    let report = export_pt_labels(&set, &ds, &pt, FlatIndexing::QlearningDataset).unwrap();
+    assert_eq!((report.exported, report.skipped.len()), (set.len(), 0));
+    assert_eq!(report.files.len(), 3);
+    let (back, r) = import_pt_labels(&pt, &ds, 100, FlatIndexing::QlearningDataset).unwrap();
+    assert!(r.skipped.is_empty());
+    same(&set, &back);
+    // The index files are int32 numpy arrays, like PT's own.
+    match read_pickle(pt.join(format!("indices_num{}", set.len()))).unwrap() {
+        PyValue::Array(a) => assert_eq!(
+            (a.dtype.as_str(), a.shape.clone()),
+            ("<i4", vec![set.len()])
+        ),
+        other => panic!("expected an array, found {other:?}"),
+    }
+
+    let uni = out.path().join("uni");
+    let report = export_unirlhf_labels(
+        &set,
+        &ds,
+        &uni,
+        "antmaze",
+        "antmaze-medium-play-v2",
+        FlatIndexing::QlearningDataset,
+    )
+    .unwrap();
+    assert_eq!(report.exported, set.len());
+    let (back, _) = import_unirlhf_labels(
+        &uni,
+        &ds,
+        100,
+        UniRlhfLabels::Human,
+        FlatIndexing::QlearningDataset,
+    )
+    .unwrap();
+    same(&set, &back);
+
+    // A weighted item cannot be written in these formats: it is reported, not altered.
+    let mut weighted = datasets::PreferenceSet::new();
+    let mut r = set.records()[0].clone();
+    r.first = WeightedSegment::weighted(r.first.segment, vec![0.5; 100]).unwrap();
+    weighted.push(r).unwrap();
+    weighted.push(set.records()[1].clone()).unwrap();
+    let report = export_pt_labels(
+        &weighted,
+        &ds,
+        out.path().join("w"),
+        FlatIndexing::QlearningDataset,
+    )
+    .unwrap();
+    assert_eq!(report.exported, 1);
+    assert_eq!(report.skipped.len(), 1);
+    assert!(
+        report.skipped[0].1.contains("weighted"),
+        "{:?}",
+        report.skipped
+    );
+
+    // Python reads the files as the tools do, when an interpreter with numpy is at hand
+    // (CI's simulator venv).
+    if let Some(python) = std::env::var_os("PBRL_SIM_PYTHON") {
+        let script = format!(
+            "import pickle, numpy as np\n\
+             a = pickle.load(open(r'{pt}/indices_num{n}', 'rb'))\n\
+             l = pickle.load(open(r'{pt}/label_human', 'rb'))\n\
+             assert isinstance(a, np.ndarray) and a.dtype == np.int32 and a.shape == ({n},)\n\
+             assert isinstance(l, list) and set(l) <= {{-1, 0, 1}} and len(l) == {n}\n\
+             print(int(a[0]), l[0])\n",
+            pt = pt.display(),
+            n = set.len()
+        );
+        let out = std::process::Command::new(python)
+            .args(["-c", &script])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "python could not read the export: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let first_label = match set.records()[0].label {
+            PreferenceLabel::First => 0,
+            PreferenceLabel::Second => 1,
+            PreferenceLabel::Tie => -1,
+        };
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(text.trim().ends_with(&format!(" {first_label}")), "{text}");
+    }
+}

@@ -1,10 +1,12 @@
-"""pbrl's simulator server: hosts Gymnasium environments (Meta-World MT1 tasks) for the Rust
-side over stdin/stdout with a compact binary protocol. Never started by hand: the `envs`
+"""pbrl's simulator server: hosts Gymnasium environments (Meta-World MT1 tasks, and any
+registered Gymnasium / gymnasium-robotics environment such as AntMaze and PointMaze) for the
+Rust side over stdin/stdout with a compact binary protocol. Never started by hand: the `envs`
 crate's `SimBridge` spawns it with the venv that `pbrl sim setup` creates.
 
 Frames, little-endian: request  = u32 length, u8 op, payload
                        response = u32 length, u8 status (0 ok, 1 error), payload
-ops: 1 CREATE  (JSON {"kind", "task", "seed", "num_envs"}) -> JSON spec
+ops: 1 CREATE  (JSON {"kind": "metaworld" | "gymnasium", "task", "seed", "num_envs",
+                      "kwargs"})                          -> JSON spec
      2 RESET   (u64 seed per env)                          -> f32 obs [n, obs]
      3 STEP    (f32 actions [n, act])                      -> f32 obs, f32 reward [n],
                                                               u8 terminated, truncated, success [n]
@@ -111,6 +113,72 @@ class MetaWorld:
         return np.stack([np.asarray(self.policy.get_action(o), np.float32) for o in obs])
 
 
+def obs_keys(obs):
+    """The order dictionary observations are concatenated in: achieved_goal (the agent's
+    x, y), observation, desired_goal, then any other keys sorted."""
+    keys = [k for k in ("achieved_goal", "observation", "desired_goal") if k in obs]
+    return keys + sorted(k for k in obs if k not in keys)
+
+
+def flatten(obs):
+    """Dict observations (the goal-conditioned mazes) as one vector; arrays as they are."""
+    if isinstance(obs, dict):
+        return np.concatenate([np.asarray(obs[k], np.float32).ravel() for k in obs_keys(obs)])
+    return np.asarray(obs, np.float32).ravel()
+
+
+class Gymnasium:
+    def __init__(self, env_id, num_envs, kwargs):
+        import gymnasium as gym
+
+        try:
+            import gymnasium_robotics
+
+            gym.register_envs(gymnasium_robotics)
+        except ImportError:
+            pass
+        self.envs = [gym.make(env_id, **kwargs) for _ in range(num_envs)]
+        env = self.envs[0]
+        obs, _ = env.reset(seed=0)
+        dim = int(flatten(obs).shape[0])
+        space = env.action_space
+        keys = obs_keys(obs) if isinstance(obs, dict) else []
+        self.spec = {
+            "obs_dim": dim,
+            "act_dim": int(space.shape[0]),
+            "max_episode_steps": int(env.spec.max_episode_steps or 1000),
+            "act_low": [float(x) for x in space.low],
+            "act_high": [float(x) for x in space.high],
+            "obs_low": [-1e6] * dim,
+            "obs_high": [1e6] * dim,
+            "tasks": 1,
+            "obs_keys": keys,
+        }
+
+    def reset(self, seeds):
+        return np.stack([flatten(env.reset(seed=int(s))[0]) for env, s in zip(self.envs, seeds)])
+
+    def step(self, actions):
+        obs, rew, term, trunc, succ = [], [], [], [], []
+        for env, a in zip(self.envs, actions):
+            o, r, te, tr, info = env.step(a)
+            obs.append(flatten(o))
+            rew.append(r)
+            term.append(te)
+            trunc.append(tr)
+            succ.append(bool(info.get("success", info.get("is_success", False))))
+        return (
+            np.stack(obs),
+            np.asarray(rew, np.float32),
+            np.asarray(term, np.uint8),
+            np.asarray(trunc, np.uint8),
+            np.asarray(succ, np.uint8),
+        )
+
+    def expert(self, obs):
+        raise ValueError("no scripted expert for Gymnasium environments (Meta-World only)")
+
+
 def main():
     sim = None
     while True:
@@ -120,9 +188,13 @@ def main():
         try:
             if op == 1:
                 req = json.loads(payload.decode())
-                if req.get("kind") != "metaworld":
-                    raise ValueError(f"unknown simulator kind {req.get('kind')!r}")
-                sim = MetaWorld(req["task"], int(req.get("seed", 0)), int(req.get("num_envs", 1)))
+                kind, n = req.get("kind"), int(req.get("num_envs", 1))
+                if kind == "metaworld":
+                    sim = MetaWorld(req["task"], int(req.get("seed", 0)), n)
+                elif kind == "gymnasium":
+                    sim = Gymnasium(req["task"], n, req.get("kwargs") or {})
+                else:
+                    raise ValueError(f"unknown simulator kind {kind!r}")
                 reply(0, json.dumps(sim.spec).encode())
             elif op == 2:
                 seeds = np.frombuffer(payload, dtype="<u8")

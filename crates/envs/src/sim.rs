@@ -1,6 +1,8 @@
 //! The simulator bridge: a Python server (shipped in this crate, `python/pbrl_sim_server.py`)
-//! hosts Gymnasium environments — Meta-World MT1 tasks — and speaks a compact binary protocol
-//! over its stdin/stdout. The project manages the Python side: [`setup`] creates a venv
+//! hosts Gymnasium environments — Meta-World MT1 tasks and any registered Gymnasium or
+//! gymnasium-robotics environment (AntMaze, PointMaze) — and speaks a compact binary protocol
+//! over its stdin/stdout. One server process holds `num_envs` environments and steps them all
+//! per call ([`SimEnv::step_all`]), which amortises the round trip. The project manages the Python side: [`setup`] creates a venv
 //! under the cache directory with the pinned requirements (run by `pbrl sim setup`, and
 //! automatically the first time a simulator is needed). A simulator that dies or hangs is
 //! reported, restarted, and the episode can be retried ([`Error::Simulator`] is `retryable`).
@@ -135,6 +137,69 @@ pub struct SimSpec {
     pub obs_high: Vec<f32>,
     /// Seeded goal configurations of the task.
     pub tasks: usize,
+    /// For dictionary observations (goal-conditioned mazes), the keys in the order they are
+    /// concatenated (`achieved_goal`, `observation`, `desired_goal`).
+    #[serde(default)]
+    pub obs_keys: Vec<String>,
+}
+
+/// What a simulator server hosts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum SimTask {
+    /// A Meta-World MT1 task (e.g. `push-v3`) with MT1's task seed; scripted expert available.
+    MetaWorld {
+        /// The task name.
+        task: String,
+        /// MT1's seed of the goal configurations.
+        seed: u64,
+    },
+    /// A Gymnasium environment id, gymnasium-robotics' included (e.g. `AntMaze_UMaze-v4`,
+    /// `PointMaze_Medium-v3`), with keyword arguments for `gymnasium.make`.
+    Gymnasium {
+        /// The environment id.
+        id: String,
+        /// `gymnasium.make` keyword arguments (a JSON object; `null` for none).
+        #[serde(default)]
+        kwargs: serde_json::Value,
+    },
+}
+
+impl SimTask {
+    /// The Meta-World task `task` with MT1 seed `seed`.
+    pub fn metaworld(task: &str, seed: u64) -> Self {
+        SimTask::MetaWorld {
+            task: task.to_string(),
+            seed,
+        }
+    }
+
+    /// The Gymnasium environment `id` with default arguments.
+    pub fn gymnasium(id: &str) -> Self {
+        SimTask::Gymnasium {
+            id: id.to_string(),
+            kwargs: serde_json::Value::Null,
+        }
+    }
+
+    /// The name environments report.
+    pub fn name(&self) -> &str {
+        match self {
+            SimTask::MetaWorld { task, .. } => task,
+            SimTask::Gymnasium { id, .. } => id,
+        }
+    }
+
+    fn create_request(&self, num_envs: usize) -> serde_json::Value {
+        match self {
+            SimTask::MetaWorld { task, seed } => serde_json::json!({
+                "kind": "metaworld", "task": task, "seed": seed, "num_envs": num_envs
+            }),
+            SimTask::Gymnasium { id, kwargs } => serde_json::json!({
+                "kind": "gymnasium", "task": id, "kwargs": kwargs, "num_envs": num_envs
+            }),
+        }
+    }
 }
 
 struct Process {
@@ -250,38 +315,55 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
         .collect()
 }
 
-/// A Meta-World MT1 task behind the bridge (one environment per server process).
-pub struct MetaWorldEnv {
-    task: String,
-    seed: u64,
+/// Environments behind the bridge: one server process hosting `num_envs` copies of a
+/// [`SimTask`]. As an [`Env`] (one copy) it steps one environment per call; [`reset_all`] and
+/// [`step_all`] step every copy in one round trip.
+///
+/// [`reset_all`]: SimEnv::reset_all
+/// [`step_all`]: SimEnv::step_all
+pub struct SimEnv {
+    task: SimTask,
+    num_envs: usize,
     python: PathBuf,
     script: PathBuf,
     process: Option<Process>,
     spec: SimSpec,
     /// Times the server was restarted after a failure.
     pub restarts: usize,
-    /// Per-step timeout.
+    /// Per-call timeout.
     pub step_timeout: Duration,
 }
 
-impl MetaWorldEnv {
-    /// Starts a server for `task` (e.g. `push-v3`) with MT1's task seed `seed`, using
-    /// `python` (see [`python`]).
-    pub fn new(task: &str, seed: u64, python: &Path) -> Result<Self> {
+/// A Meta-World task behind the bridge (the bridge's first use; [`SimEnv::metaworld`]).
+pub type MetaWorldEnv = SimEnv;
+
+impl SimEnv {
+    /// Starts a server hosting `num_envs` copies of `task`, using `python` (see [`python`]).
+    pub fn new(task: SimTask, num_envs: usize, python: &Path) -> Result<Self> {
+        if num_envs == 0 {
+            return Err(Error::Config {
+                config: "simulator",
+                field: "num_envs",
+                problem: "must be at least 1".into(),
+            });
+        }
         let dir = cache_dir();
         std::fs::create_dir_all(&dir)
             .map_err(|e| sim_err(format!("creating {}: {e}", dir.display()), false))?;
         let script = dir.join("pbrl_sim_server.py");
         if std::fs::read_to_string(&script).ok().as_deref() != Some(SERVER) {
-            let tmp = dir.join(format!("pbrl_sim_server.{}.tmp", std::process::id()));
+            // A name of its own per writer: threads of one process may race to install it.
+            static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let tmp = dir.join(format!("pbrl_sim_server.{}.{n}.tmp", std::process::id()));
             std::fs::write(&tmp, SERVER)
                 .and_then(|_| std::fs::rename(&tmp, &script))
                 .map_err(|e| sim_err(format!("writing {}: {e}", script.display()), false))?;
         }
-        let (process, spec) = Self::start(task, seed, python, &script)?;
+        let (process, spec) = Self::start(&task, num_envs, python, &script)?;
         Ok(Self {
-            task: task.to_string(),
-            seed,
+            task,
+            num_envs,
             python: python.to_path_buf(),
             script,
             process: Some(process),
@@ -291,10 +373,19 @@ impl MetaWorldEnv {
         })
     }
 
-    fn start(task: &str, seed: u64, python: &Path, script: &Path) -> Result<(Process, SimSpec)> {
+    /// One Meta-World MT1 task (e.g. `push-v3`) with MT1's task seed `seed`.
+    pub fn metaworld(task: &str, seed: u64, python: &Path) -> Result<Self> {
+        Self::new(SimTask::metaworld(task, seed), 1, python)
+    }
+
+    fn start(
+        task: &SimTask,
+        num_envs: usize,
+        python: &Path,
+        script: &Path,
+    ) -> Result<(Process, SimSpec)> {
         let mut p = Process::spawn(python, script)?;
-        let req =
-            serde_json::json!({ "kind": "metaworld", "task": task, "seed": seed, "num_envs": 1 });
+        let req = task.create_request(num_envs);
         let resp = p.call(1, req.to_string().as_bytes(), Duration::from_secs(120))?;
         let spec: SimSpec = serde_json::from_slice(&resp)
             .map_err(|e| sim_err(format!("bad CREATE reply: {e}"), false))?;
@@ -311,12 +402,17 @@ impl MetaWorldEnv {
         &self.spec
     }
 
+    /// Copies hosted by the server.
+    pub fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
     fn call(&mut self, op: u8, payload: &[u8]) -> Result<Vec<u8>> {
         if self.process.is_none() {
-            let (p, _) = Self::start(&self.task, self.seed, &self.python, &self.script)?;
+            let (p, _) = Self::start(&self.task, self.num_envs, &self.python, &self.script)?;
             self.process = Some(p);
             self.restarts += 1;
-            tracing::warn!(task = %self.task, restarts = self.restarts, "simulator restarted");
+            tracing::warn!(task = %self.task.name(), restarts = self.restarts, "simulator restarted");
         }
         let timeout = self.step_timeout;
         let result = self.process.as_mut().map(|p| p.call(op, payload, timeout));
@@ -339,16 +435,91 @@ impl MetaWorldEnv {
         }
     }
 
-    /// The scripted expert's action (`metaworld.policies`) for `obs`.
+    /// The scripted expert's action (`metaworld.policies`) for `obs`, one row per copy.
     pub fn expert_action(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
         let bytes: Vec<u8> = obs.iter().flat_map(|x| x.to_le_bytes()).collect();
         Ok(f32s(&self.call(4, &bytes)?))
     }
+
+    /// Resets every copy (copy `i` with `seeds[i]`); the observations, `[num_envs, obs_dim]`.
+    pub fn reset_all(&mut self, seeds: &[u64]) -> Result<Vec<f32>> {
+        if seeds.len() != self.num_envs {
+            return Err(Error::Shape {
+                what: "simulator reset seeds",
+                expected: self.num_envs,
+                shape: format!("[{}]", self.num_envs),
+                found: seeds.len(),
+            });
+        }
+        let bytes: Vec<u8> = seeds.iter().flat_map(|s| s.to_le_bytes()).collect();
+        let obs = f32s(&self.call(2, &bytes)?);
+        if obs.len() != self.num_envs * self.spec.obs_dim {
+            return Err(sim_err(
+                format!("bad RESET reply of {} values", obs.len()),
+                true,
+            ));
+        }
+        Ok(obs)
+    }
+
+    /// Steps every copy with its row of `actions` (`[num_envs, act_dim]`, clipped to the
+    /// action space) in one round trip.
+    pub fn step_all(&mut self, actions: &[f32]) -> Result<Vec<Step>> {
+        let (n, ad, od) = (self.num_envs, self.spec.act_dim, self.spec.obs_dim);
+        if actions.len() != n * ad {
+            return Err(Error::Shape {
+                what: "simulator actions",
+                expected: n * ad,
+                shape: format!("[{n}, {ad}]"),
+                found: actions.len(),
+            });
+        }
+        let space = self.action_space();
+        let mut bytes = Vec::with_capacity(4 * actions.len());
+        for row in actions.chunks_exact(ad) {
+            let mut a = row.to_vec();
+            space.clip(&mut a);
+            bytes.extend(a.iter().flat_map(|x| x.to_le_bytes()));
+        }
+        let resp = self.call(3, &bytes)?;
+        if resp.len() != n * (4 * od + 4 + 3) {
+            return Err(sim_err(
+                format!("bad STEP reply of {} bytes", resp.len()),
+                true,
+            ));
+        }
+        let obs = f32s(&resp[..4 * n * od]);
+        let rewards = f32s(&resp[4 * n * od..4 * n * (od + 1)]);
+        let flags = &resp[4 * n * (od + 1)..];
+        Ok((0..n)
+            .map(|i| Step {
+                observation: obs[i * od..(i + 1) * od].to_vec(),
+                reward: rewards[i],
+                terminated: flags[i] != 0,
+                truncated: flags[n + i] != 0,
+                success: flags[2 * n + i] != 0,
+            })
+            .collect())
+    }
+
+    fn single(&self) -> Result<()> {
+        if self.num_envs != 1 {
+            return Err(Error::Config {
+                config: "simulator",
+                field: "num_envs",
+                problem: format!(
+                    "the Env interface steps one environment; this server hosts {} (use reset_all / step_all)",
+                    self.num_envs
+                ),
+            });
+        }
+        Ok(())
+    }
 }
 
-impl Env for MetaWorldEnv {
+impl Env for SimEnv {
     fn name(&self) -> String {
-        self.task.clone()
+        self.task.name().to_string()
     }
 
     fn observation_space(&self) -> BoxSpace {
@@ -370,36 +541,16 @@ impl Env for MetaWorldEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
-        Ok(f32s(&self.call(2, &seed.to_le_bytes())?))
+        self.single()?;
+        self.reset_all(&[seed])
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step> {
-        if action.len() != self.spec.act_dim {
-            return Err(Error::Shape {
-                what: "simulator action",
-                expected: self.spec.act_dim,
-                shape: format!("[{}]", self.spec.act_dim),
-                found: action.len(),
-            });
-        }
-        let mut a = action.to_vec();
-        self.action_space().clip(&mut a);
-        let bytes: Vec<u8> = a.iter().flat_map(|x| x.to_le_bytes()).collect();
-        let resp = self.call(3, &bytes)?;
-        let od = self.spec.obs_dim;
-        if resp.len() != 4 * od + 4 + 3 {
-            return Err(sim_err(
-                format!("bad STEP reply of {} bytes", resp.len()),
-                true,
-            ));
-        }
-        Ok(Step {
-            observation: f32s(&resp[..4 * od]),
-            reward: f32s(&resp[4 * od..4 * od + 4])[0],
-            terminated: resp[4 * od + 4] != 0,
-            truncated: resp[4 * od + 5] != 0,
-            success: resp[4 * od + 6] != 0,
-        })
+        self.single()?;
+        let mut steps = self.step_all(action)?;
+        steps
+            .pop()
+            .ok_or_else(|| sim_err("empty STEP reply".into(), true))
     }
 }
 
@@ -457,11 +608,7 @@ fn episode_rng(seed: u64, i: usize) -> rand::rngs::StdRng {
     rand::rngs::StdRng::seed_from_u64(seed ^ (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
-fn run_noisy_episode(
-    env: &mut MetaWorldEnv,
-    cfg: &MetaWorldDatagenConfig,
-    i: usize,
-) -> Result<Episode> {
+fn run_noisy_episode(env: &mut SimEnv, cfg: &MetaWorldDatagenConfig, i: usize) -> Result<Episode> {
     use rand::Rng;
     let mut rng = episode_rng(cfg.seed, i);
     let (std, eps) = cfg.noise_levels[rng.random_range(0..cfg.noise_levels.len())];
@@ -528,7 +675,7 @@ pub fn generate_metaworld_dataset(
     std::thread::scope(|scope| {
         for _ in 0..workers {
             scope.spawn(|| {
-                let mut env = match MetaWorldEnv::new(&cfg.task, cfg.seed, python) {
+                let mut env = match SimEnv::metaworld(&cfg.task, cfg.seed, python) {
                     Ok(e) => e,
                     Err(e) => {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);

@@ -5,6 +5,21 @@
 //! checkpoints that resume bit-identically; relabelling a dataset with learned rewards and
 //! the reward normalisation schemes ([`RewardNormalization`]); PEVI and pessimistic policy
 //! evaluation for linear MDPs ([`pevi`]).
+//!
+//! ```
+//! use offline_rl::{train, Iql, IqlConfig, IqlData, NoHooks, OfflineAlgorithm, RewardSource};
+//! use offline_rl::{Policy, TrainLoopConfig};
+//!
+//! let dataset = datasets::testing::tiny();
+//! let config = IqlConfig { hidden: vec![16, 16], batch_size: 4, steps: 20, ..IqlConfig::default() };
+//! // The dataset's own rewards here; a learned reward is `RewardSource::Shared(&rewards)`.
+//! let data = IqlData::new(&dataset, RewardSource::Dataset, &config)?;
+//! let mut iql = Iql::new(config, data, 2)?; // two agents on stacked weights
+//! train(&mut iql, &TrainLoopConfig { steps: 20, ..TrainLoopConfig::default() }, &mut NoHooks)?;
+//! let action = iql.policy(1).act(&[0.0, 0.0])?;
+//! assert_eq!(action.len(), 1);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod algorithm;

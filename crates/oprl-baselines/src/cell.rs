@@ -14,8 +14,8 @@ use offline_rl::{
     train, Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource, TrainHooks, TrainLoopConfig,
 };
 use pref_model::{
-    relabel_rewards, NeuralConfig, PreferenceLearner, RelabelConfig, RelabelWindow, TrainConfig,
-    TransformerRewardModel,
+    pair_accuracy, pearson, relabel_rewards, NeuralConfig, PreferenceLearner, RelabelConfig,
+    RelabelWindow, TrainConfig, TransformerRewardModel,
 };
 use query_strategy::{
     run_oprl, run_query_loop, DisagreementStrategy, OprideStrategy, OprlSchedule, QueryLoopConfig,
@@ -57,6 +57,24 @@ pub struct RewardDiagnostics {
     pub label_accuracy: f64,
     /// Pearson correlation of the relabelled and the true per-step rewards on the dataset.
     pub reward_correlation: f64,
+    /// Held-out ranking accuracy: over up to 1000 seeded random pairs of candidate segments
+    /// whose true returns differ, the fraction the relabelled reward orders like the true
+    /// one. Unlike `label_accuracy` it is not measured on the training labels.
+    #[serde(default)]
+    pub pair_accuracy: f64,
+}
+
+/// A reward learned from queries: what [`learn_reward`] returns.
+#[derive(Debug, Clone)]
+pub struct LearnedReward {
+    /// The relabelled per-step rewards of the dataset (the method's aggregate).
+    pub rewards: Vec<f32>,
+    /// How well they match the truth.
+    pub diagnostics: RewardDiagnostics,
+    /// The labels gathered.
+    pub labels: PreferenceSet,
+    /// Seconds spent relabelling (the rest of the call is queries and training).
+    pub relabel_seconds: f64,
 }
 
 /// One point of the learning curve.
@@ -104,24 +122,6 @@ pub struct CellResult {
     pub timings: Timings,
 }
 
-fn pearson(a: &[f32], b: &[f32]) -> f64 {
-    let n = a.len().min(b.len()).max(1) as f64;
-    let ma = a.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
-    let mb = b.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (&x, &y) in a.iter().zip(b) {
-        let (dx, dy) = (f64::from(x) - ma, f64::from(y) - mb);
-        sab += dx * dy;
-        saa += dx * dx;
-        sbb += dy * dy;
-    }
-    if saa <= 0.0 || sbb <= 0.0 {
-        0.0
-    } else {
-        sab / (saa * sbb).sqrt()
-    }
-}
-
 struct CurveHook<'a> {
     task: Task,
     eval: &'a EvalConfig,
@@ -143,12 +143,11 @@ impl TrainHooks<Iql> for CurveHook<'_> {
     }
 }
 
-/// Learns the reward of `method` from queries; returns the relabelled rewards, diagnostics
-/// and the labels.
-fn learn_reward(
-    spec: &CellSpec,
-    dataset: &OfflineDataset,
-) -> Result<(Vec<f32>, RewardDiagnostics, PreferenceSet, f64)> {
+/// Learns the reward of `spec.method` on `dataset` (the task's data) from queries: the
+/// candidate pool, the reward ensemble, the query strategy and the scripted teacher the
+/// method names, then relabelling and diagnostics. This is the reward half of
+/// [`run_cell`], callable alone (the ablation examples compare rewards this way).
+pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<LearnedReward> {
     let RewardSpec::Learned {
         members,
         queries,
@@ -253,13 +252,25 @@ fn learn_reward(
             chunk: 256,
         },
     )?;
+    let relabel_seconds = t.elapsed().as_secs_f64();
     let truth = dataset.columns().rewards.clone().unwrap_or_default();
+    let pair_accuracy = if truth.len() == rewards.len() {
+        pair_accuracy(dataset, &pool, &rewards, &truth, derive(spec.seed, 5))?
+    } else {
+        0.0
+    };
     let diagnostics = RewardDiagnostics {
         labels: labels.len(),
         label_accuracy,
         reward_correlation: pearson(&rewards, &truth),
+        pair_accuracy,
     };
-    Ok((rewards, diagnostics, labels, t.elapsed().as_secs_f64()))
+    Ok(LearnedReward {
+        rewards,
+        diagnostics,
+        labels,
+        relabel_seconds,
+    })
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
@@ -303,10 +314,10 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         RewardSpec::TrueReward => None,
         RewardSpec::Learned { .. } => Some(learn_reward(spec, &dataset)?),
     };
-    timings.relabel = learned.as_ref().map_or(0.0, |l| l.3);
+    timings.relabel = learned.as_ref().map_or(0.0, |l| l.relabel_seconds);
     timings.queries = t.elapsed().as_secs_f64() - timings.relabel;
-    if let (Some(d), Some((_, _, labels, _))) = (dir, &learned) {
-        labels.save(d.join("labels.json"))?;
+    if let (Some(d), Some(l)) = (dir, &learned) {
+        l.labels.save(d.join("labels.json"))?;
     }
 
     let iql_config = IqlConfig {
@@ -316,7 +327,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         ..spec.task.iql()
     };
     let source = match &learned {
-        Some((rewards, _, _, _)) => RewardSource::Shared(rewards),
+        Some(l) => RewardSource::Shared(&l.rewards),
         None => RewardSource::Dataset,
     };
     let data = IqlData::new(&dataset, source, &iql_config)?;
@@ -354,7 +365,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         score: report.score,
         mean_return: report.mean_return,
         data_success_rate: generated.success_rate,
-        reward: learned.map(|(_, d, _, _)| d),
+        reward: learned.map(|l| l.diagnostics),
         curve: hook.points,
         timings,
     };

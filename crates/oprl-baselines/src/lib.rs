@@ -1,8 +1,25 @@
 //! # oprl-baselines
 //!
 //! The methods and experiments of pbrl as compositions of the component crates; no new
-//! math lives here. So far: the didactic chain-MDP experiment ([`chain`]) that compares
-//! random weighted with random unweighted queries (Fig. 2d, 7, 10 of the paper).
+//! math lives here: the methods as data ([`MethodConfig`], shipped as JSON files), the
+//! tasks and the declared scales ([`Task`], [`Scale`]), one cell of a comparison
+//! ([`run_cell`]: dataset → queries → reward → relabelling → IQL → evaluation, and its reward
+//! half [`learn_reward`]), resumable sweeps over both cores ([`run_sweep`]) and the didactic
+//! chain-MDP experiments ([`chain`], Fig. 2d, 7, 10 of the paper).
+//!
+//! ```
+//! use oprl_baselines::{run_cell, CellSpec, MethodConfig, Scale, Task};
+//!
+//! let spec = CellSpec {
+//!     method: MethodConfig::resolve("opride")?,
+//!     task: Task::parse("maze-umaze")?,
+//!     seed: 0,
+//!     scale: Scale::Tiny, // a smoke test: about a second, scores mean nothing
+//! };
+//! let result = run_cell(&spec, None)?;
+//! assert_eq!(result.reward.map(|r| r.labels), Some(10));
+//! # Ok::<(), oprl_baselines::Error>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod cell;
@@ -13,7 +30,10 @@ pub mod seeds;
 pub mod sweep;
 pub mod task;
 
-pub use cell::{run_cell, CellResult, CellSpec, CurvePoint, RewardDiagnostics, Timings};
+pub use cell::{
+    learn_reward, run_cell, CellResult, CellSpec, CurvePoint, LearnedReward, RewardDiagnostics,
+    Timings,
+};
 pub use chain::{
     run_chain_experiment, run_chain_figure, ArmResult, ChainExperimentConfig, ChainFigure,
     ChainResults, ChainStrategy, Comparison, FigureResults, Panel,

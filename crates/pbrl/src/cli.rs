@@ -56,7 +56,8 @@ pub enum Command {
     Sim(SimCommand),
     /// Markdown table (mean ± std over seeds) of a results directory.
     Report {
-        /// A directory written by `pbrl demo` or `pbrl run`.
+        /// A sweep's directory (`pbrl demo`, `ablate`, `queries`) or the parent of `pbrl run`
+        /// directories (`results/runs`).
         #[arg(long, default_value = "results/demo")]
         dir: PathBuf,
     },
@@ -491,8 +492,8 @@ fn run_one(args: &RunArgs) -> anyhow::Result<()> {
     );
     if let Some(d) = &r.reward {
         println!(
-            "reward model: {} labels, label accuracy {:.2}, correlation with the true reward {:.3}",
-            d.labels, d.label_accuracy, d.reward_correlation
+            "reward model: {} labels, label accuracy {:.2}, held-out pair accuracy {:.2}, correlation with the true reward {:.3}",
+            d.labels, d.label_accuracy, d.pair_accuracy, d.reward_correlation
         );
     }
     let t = r.timings;
@@ -562,8 +563,8 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             let results = report::load_results(dir)?;
             anyhow::ensure!(
                 !results.is_empty(),
-                "no finished cells under {}",
-                dir.join("cells").display()
+                "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
+                dir.display()
             );
             let scale = results[0].spec.scale.name();
             println!("{}", report::score_table(&results, scale));

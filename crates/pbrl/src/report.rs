@@ -178,9 +178,15 @@ pub fn write_figure(fig: &FigureResults, dir: &Path) -> anyhow::Result<Written> 
     Ok(w)
 }
 
-/// Finished cells under `<dir>/cells/*/result.json`, sorted by cell id.
+/// Finished cells under `<dir>/cells/*/result.json` (a sweep's directory) or, when there is
+/// no `cells` folder, `<dir>/*/result.json` (the parent of `pbrl run` directories), sorted by
+/// cell id. Cells still in flight (no `result.json` yet) are not results and are left out.
 pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
-    let cells = dir.join("cells");
+    let cells = if dir.join("cells").is_dir() {
+        dir.join("cells")
+    } else {
+        dir.to_path_buf()
+    };
     let mut out = Vec::new();
     let entries = match std::fs::read_dir(&cells) {
         Ok(e) => e,

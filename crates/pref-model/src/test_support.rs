@@ -106,17 +106,4 @@ pub fn labels(ds: &OfflineDataset, n: usize, len: usize, seed: u64) -> Preferenc
     labels_with(ds, n, len, seed, true, true)
 }
 
-/// Pearson correlation.
-pub fn correlation(a: &[f32], b: &[f32]) -> f64 {
-    let n = a.len() as f64;
-    let ma = a.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
-    let mb = b.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (&x, &y) in a.iter().zip(b) {
-        let (x, y) = (f64::from(x) - ma, f64::from(y) - mb);
-        sab += x * y;
-        saa += x * x;
-        sbb += y * y;
-    }
-    sab / (saa * sbb).sqrt().max(1e-12)
-}
+pub use crate::diagnostics::pearson as correlation;

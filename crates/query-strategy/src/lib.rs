@@ -6,7 +6,37 @@
 //! - [`QueryStrategy`] with [`UniformStrategy`] (random unweighted queries, and random
 //!   weighted queries under any [`WeightScheme`]);
 //! - [`Teacher`] with the [`ScriptedTeacher`] that compares weighted true returns;
-//! - [`run_query_loop`]: select → ask → record → retrain, with budget accounting.
+//! - [`DisagreementStrategy`] and [`run_oprl`] (OPRL), [`OprideStrategy`] (OPRIDE's RW, OB
+//!   and VD modules, each switchable) and [`PairwiseExploration`] (Algorithm 2 on linear
+//!   MDPs);
+//! - [`Teacher`] implementations beyond the script: the B-Pref [`SimulatedTeacher`]s and the
+//!   [`HumanTeacher`] in the terminal;
+//! - [`run_query_loop`]: select → ask → record → retrain, with budget accounting, and
+//!   [`run_query_loop_journaled`], which puts every answer on disk as it is given.
+//!
+//! ```
+//! use datasets::PreferenceSet;
+//! use pref_model::{LinearRewardConfig, LinearRewardModel};
+//! use query_strategy::{run_query_loop, QueryLoopConfig, ScriptedTeacher, UniformStrategy};
+//!
+//! let dataset = datasets::testing::tiny(); // 2 episodes, reward = 10·episode + step
+//! let pool = dataset.windows(2, 1);
+//! let mut model = LinearRewardModel::new(LinearRewardConfig::default(), 2, 1)?;
+//! let mut labels = PreferenceSet::new();
+//! let summary = run_query_loop(
+//!     &dataset,
+//!     &pool,
+//!     &mut UniformStrategy::unweighted(),
+//!     &mut ScriptedTeacher::default(),
+//!     &mut model,
+//!     &mut labels,
+//!     &QueryLoopConfig { budget: 3, ..QueryLoopConfig::default() },
+//!     |_, _| Ok(()),
+//! )?;
+//! assert_eq!((summary.asked, labels.len()), (3, 3));
+//! assert!(labels.records().iter().all(|r| r.teacher == "scripted"));
+//! # Ok::<(), query_strategy::Error>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod disagreement;

@@ -128,7 +128,9 @@ where
 /// [`run_query_loop`] that also appends every answer to a [`LabelJournal`] (synced to disk)
 /// the moment it is given, before the model is refitted. Open the journal with
 /// [`LabelJournal::open`], pass the labels it returns, and an interrupted session resumes
-/// where it stopped. Skipped queries are not journaled.
+/// where it stopped: the model is first fitted to the labels already given (the interrupted
+/// session's model is gone), then the remaining rounds run. Skipped queries are not
+/// journaled.
 #[allow(clippy::too_many_arguments)]
 pub fn run_query_loop_journaled<M, F>(
     dataset: &OfflineDataset,
@@ -155,6 +157,21 @@ where
         labelled: 0,
         exhausted: false,
     };
+    if !labels.is_empty() {
+        // A resumed session: the model the interrupted one had trained is gone, so fit it to
+        // the labels already given before choosing the next query (and so that a session
+        // resumed after its last answer still ends with a trained model).
+        if let Some(steps) = config.retrain.steps(labels.len()) {
+            model.set_training_steps(steps);
+        }
+        let fit = model.fit(dataset, labels)?;
+        tracing::info!(
+            labels = labels.len(),
+            accuracy = fit.accuracy,
+            loss = fit.loss,
+            "resumed: model fitted to the labels already given"
+        );
+    }
     for round in labels.len()..config.budget {
         let ctx = QueryContext {
             dataset,

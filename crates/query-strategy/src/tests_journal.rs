@@ -164,3 +164,33 @@ fn journal_survives_a_kill_between_queries() {
         "{e}"
     );
 }
+
+#[test]
+fn a_resumed_session_fits_the_model_to_the_labels_it_already_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("labels.journal");
+    assert_eq!(label(&path, 6), 6);
+    // Resume with the budget already spent: no query is asked, yet the model is trained.
+    let ds = dataset();
+    let pool: Vec<Segment> = (0..30).map(|e| Segment::new(e, 0, 4)).collect();
+    let (mut journal, mut labels) = LabelJournal::open(&path, &ds).unwrap();
+    let mut model = LinearRewardModel::new(LinearRewardConfig::default(), 1, 1).unwrap();
+    let summary = run_query_loop_journaled(
+        &ds,
+        &pool,
+        &mut UniformStrategy::unweighted(),
+        &mut ScriptedTeacher::default(),
+        &mut model,
+        &mut labels,
+        Some(&mut journal),
+        &QueryLoopConfig {
+            budget: 6,
+            ..QueryLoopConfig::default()
+        },
+        |_, _| Ok(()),
+    )
+    .unwrap();
+    assert_eq!((summary.asked, labels.len()), (0, 6));
+    // The reward is the observation: a fitted θ is positive, the untrained one is 0.
+    assert!(model.theta()[0] > 0.0, "θ = {}", model.theta()[0]);
+}
