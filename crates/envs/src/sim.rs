@@ -182,6 +182,16 @@ impl SimTask {
         }
     }
 
+    /// A task by name: Meta-World names are lowercase (`push-v3`, MT1 seed 0); anything with
+    /// an uppercase letter is a Gymnasium id (`AntMaze_UMaze-v4`, `PointMaze_Medium-v3`).
+    pub fn parse(name: &str) -> Self {
+        if name.chars().any(|c| c.is_ascii_uppercase()) {
+            Self::gymnasium(name)
+        } else {
+            Self::metaworld(name, 0)
+        }
+    }
+
     /// The name environments report.
     pub fn name(&self) -> &str {
         match self {

@@ -81,6 +81,22 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         members: usize,
     },
+    /// Simulator bridge steps/s, one and several environments per call, against raw Python
+    /// stepping of the same environment; evaluation wall time.
+    Sim {
+        /// A Meta-World task (`push-v3`) or a Gymnasium id (`AntMaze_UMaze-v4`).
+        #[arg(long, default_value = "push-v3")]
+        task: String,
+        /// Environment steps per measurement.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// Environments per call in the batched measurement.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// Episodes of the timed evaluation (0: skip it).
+        #[arg(long, default_value_t = 50)]
+        eval_episodes: usize,
+    },
     /// IQL updates/s at the Meta-World sizes: K = 1, K batched agents vs K sequential runs,
     /// one agent per core, FLOP rate vs the machine's sgemm, and the PyTorch reference.
     Iql {
@@ -574,6 +590,22 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Bench(BenchCommand::OprideSelection { members }) => {
             anyhow::ensure!(*members >= 1, "--members must be at least 1");
             println!("{}", crate::bench::opride_selection(*members)?);
+            Ok(())
+        }
+        Command::Bench(BenchCommand::Sim {
+            task,
+            steps,
+            batch,
+            eval_episodes,
+        }) => {
+            anyhow::ensure!(
+                *steps >= 1 && *batch >= 1,
+                "--steps and --batch must be at least 1"
+            );
+            println!(
+                "{}",
+                crate::bench::sim(task, *steps, *batch, *eval_episodes)?
+            );
             Ok(())
         }
         Command::Bench(BenchCommand::Iql { steps, agents }) => {
