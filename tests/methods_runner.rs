@@ -19,8 +19,17 @@ fn built_in_methods_match_their_snapshot() {
 
 #[test]
 fn unknown_task_and_scale_names_list_the_valid_ones() {
-    let err = Task::parse("push-v3").unwrap_err().to_string();
+    let err = Task::parse("push-v2").unwrap_err().to_string();
     assert!(err.contains("maze-umaze, maze-medium, maze-large"), "{err}");
+    assert!(
+        err.contains("push-v3") && err.contains("window-open-v3"),
+        "{err}"
+    );
+    // Tasks are written by name, and earlier results' tagged form still reads.
+    let t = Task::parse("coffee-push-v3").unwrap();
+    assert_eq!(serde_json::to_string(&t).unwrap(), "\"coffee-push-v3\"");
+    let old: Task = serde_json::from_str(r#"{"kind": "maze", "layout": "umaze"}"#).unwrap();
+    assert_eq!(old, Task::parse("maze-umaze").unwrap());
     let err = "huge".parse::<Scale>().unwrap_err().to_string();
     assert!(err.contains("cpu, paper or tiny"), "{err}");
 }

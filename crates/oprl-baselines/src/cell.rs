@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use datasets::{OfflineDataset, PreferenceSet};
-use envs::{evaluate, generate_maze_dataset, EvalConfig};
+use envs::{evaluate, EvalConfig};
 use offline_rl::{
     train, Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource, TrainHooks, TrainLoopConfig,
 };
@@ -305,8 +305,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let generated = generate_maze_dataset(&spec.task.datagen(spec.scale))?;
-    let dataset = generated.dataset;
+    let (dataset, data_success_rate) = spec.task.dataset(spec.scale)?;
     timings.datagen = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -349,7 +348,13 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         &TrainLoopConfig {
             steps: settings.iql_steps,
             log_every: settings.eval_every,
-            eval_every: settings.eval_every,
+            // Simulated evaluations cost more than the IQL steps between them: the final
+            // evaluation only.
+            eval_every: if spec.task.needs_simulator() {
+                0
+            } else {
+                settings.eval_every
+            },
             ..TrainLoopConfig::default()
         },
         &mut hook,
@@ -364,7 +369,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         spec: spec.clone(),
         score: report.score,
         mean_return: report.mean_return,
-        data_success_rate: generated.success_rate,
+        data_success_rate,
         reward: learned.map(|l| l.diagnostics),
         curve: hook.points,
         timings,

@@ -27,6 +27,7 @@ pub mod chain;
 pub mod error;
 pub mod method;
 pub mod seeds;
+pub mod stats;
 pub mod sweep;
 pub mod task;
 
@@ -40,5 +41,6 @@ pub use chain::{
 };
 pub use error::{Error, Result};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
+pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};
 pub use sweep::{cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepSpec};
-pub use task::{Scale, ScaleSettings, Task};
+pub use task::{Scale, ScaleSettings, Task, TaskEnv, METAWORLD_TASKS};

@@ -1,32 +1,182 @@
 //! Benchmark tasks and the two declared scales of every protocol.
 
-use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 
-use envs::{MazeConfig, MazeDatagenConfig, MazeLayout, MazeStart, PointMaze};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use datasets::OfflineDataset;
+use envs::sim::{MetaWorldDatagenConfig, SimEnv};
+use envs::{BoxSpace, Env, MazeConfig, MazeDatagenConfig, MazeLayout, MazeStart, PointMaze, Step};
 use offline_rl::IqlConfig;
 use pref_model::TransformerConfig;
 use query_strategy::RetrainSchedule;
 
 use crate::error::{Error, Result};
 
-/// A task a method runs on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind", content = "layout")]
+/// The 50 Meta-World MT1 tasks (`-v3`: the names current Meta-World gives the paper's `-v2`
+/// tasks).
+pub const METAWORLD_TASKS: [&str; 50] = [
+    "assembly-v3",
+    "basketball-v3",
+    "bin-picking-v3",
+    "box-close-v3",
+    "button-press-topdown-v3",
+    "button-press-topdown-wall-v3",
+    "button-press-v3",
+    "button-press-wall-v3",
+    "coffee-button-v3",
+    "coffee-pull-v3",
+    "coffee-push-v3",
+    "dial-turn-v3",
+    "disassemble-v3",
+    "door-close-v3",
+    "door-lock-v3",
+    "door-open-v3",
+    "door-unlock-v3",
+    "drawer-close-v3",
+    "drawer-open-v3",
+    "faucet-close-v3",
+    "faucet-open-v3",
+    "hammer-v3",
+    "hand-insert-v3",
+    "handle-press-side-v3",
+    "handle-press-v3",
+    "handle-pull-side-v3",
+    "handle-pull-v3",
+    "lever-pull-v3",
+    "peg-insert-side-v3",
+    "peg-unplug-side-v3",
+    "pick-out-of-hole-v3",
+    "pick-place-v3",
+    "pick-place-wall-v3",
+    "plate-slide-back-side-v3",
+    "plate-slide-back-v3",
+    "plate-slide-side-v3",
+    "plate-slide-v3",
+    "push-back-v3",
+    "push-v3",
+    "push-wall-v3",
+    "reach-v3",
+    "reach-wall-v3",
+    "shelf-place-v3",
+    "soccer-v3",
+    "stick-pull-v3",
+    "stick-push-v3",
+    "sweep-into-v3",
+    "sweep-v3",
+    "window-close-v3",
+    "window-open-v3",
+];
+
+/// A task a method runs on. Serialized as its name (`maze-umaze`, `push-v3`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Task {
     /// The native point maze (pure Rust, no simulator).
     Maze(MazeLayout),
+    /// A Meta-World MT1 task through the simulator bridge (index into [`METAWORLD_TASKS`]).
+    MetaWorld(usize),
+}
+
+impl Serialize for Task {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(&self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Task {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        /// The name, or the tagged form earlier results were written in.
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Name(String),
+            Tagged { kind: String, layout: MazeLayout },
+        }
+        match Repr::deserialize(d)? {
+            Repr::Name(n) => Task::parse(&n).map_err(serde::de::Error::custom),
+            Repr::Tagged { kind, layout } if kind == "maze" => Ok(Task::Maze(layout)),
+            Repr::Tagged { kind, .. } => Err(serde::de::Error::custom(format!(
+                "unknown task kind `{kind}`"
+            ))),
+        }
+    }
+}
+
+/// The environment of a task: the native maze or a simulator behind the bridge.
+pub enum TaskEnv {
+    /// The point maze.
+    Maze(PointMaze),
+    /// A simulator server.
+    Sim(Box<SimEnv>),
+}
+
+impl Env for TaskEnv {
+    fn name(&self) -> String {
+        match self {
+            TaskEnv::Maze(e) => e.name(),
+            TaskEnv::Sim(e) => e.name(),
+        }
+    }
+    fn observation_space(&self) -> BoxSpace {
+        match self {
+            TaskEnv::Maze(e) => e.observation_space(),
+            TaskEnv::Sim(e) => e.observation_space(),
+        }
+    }
+    fn action_space(&self) -> BoxSpace {
+        match self {
+            TaskEnv::Maze(e) => e.action_space(),
+            TaskEnv::Sim(e) => e.action_space(),
+        }
+    }
+    fn max_episode_steps(&self) -> usize {
+        match self {
+            TaskEnv::Maze(e) => e.max_episode_steps(),
+            TaskEnv::Sim(e) => e.max_episode_steps(),
+        }
+    }
+    fn reset(&mut self, seed: u64) -> envs::Result<Vec<f32>> {
+        match self {
+            TaskEnv::Maze(e) => e.reset(seed),
+            TaskEnv::Sim(e) => e.reset(seed),
+        }
+    }
+    fn step(&mut self, action: &[f32]) -> envs::Result<Step> {
+        match self {
+            TaskEnv::Maze(e) => e.step(action),
+            TaskEnv::Sim(e) => e.step(action),
+        }
+    }
+}
+
+/// The simulator's interpreter, found (or set up) once per process.
+fn sim_python() -> envs::Result<PathBuf> {
+    static PYTHON: std::sync::OnceLock<std::result::Result<PathBuf, String>> =
+        std::sync::OnceLock::new();
+    PYTHON
+        .get_or_init(|| envs::sim::python(&|m| tracing::info!("{m}")).map_err(|e| e.to_string()))
+        .clone()
+        .map_err(|message| envs::Error::Simulator {
+            message,
+            retryable: false,
+        })
 }
 
 impl Task {
     /// Every task available on this build.
     pub fn all() -> Vec<Task> {
-        MazeLayout::ALL.iter().map(|&l| Task::Maze(l)).collect()
+        MazeLayout::ALL
+            .iter()
+            .map(|&l| Task::Maze(l))
+            .chain((0..METAWORLD_TASKS.len()).map(Task::MetaWorld))
+            .collect()
     }
 
-    /// Stable name, e.g. `maze-umaze`.
+    /// Stable name, e.g. `maze-umaze` or `push-v3`.
     pub fn name(self) -> String {
         match self {
             Task::Maze(l) => format!("maze-{}", l.name()),
+            Task::MetaWorld(i) => METAWORLD_TASKS[i].to_string(),
         }
     }
 
@@ -39,37 +189,61 @@ impl Task {
                 config: "task",
                 field: "name",
                 problem: format!(
-                    "unknown task `{name}`; expected one of {} (Meta-World tasks need the simulator bridge, not built yet)",
-                    Task::all().iter().map(|t| t.name()).collect::<Vec<_>>().join(", ")
+                    "unknown task `{name}`; expected one of {}",
+                    Task::all()
+                        .iter()
+                        .map(|t| t.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             })
     }
 
-    /// The evaluation environment. Episodes start in a seeded random floor cell, so the
+    /// The evaluation environment. Maze episodes start in a seeded random floor cell, so the
     /// success rate grades a policy over the whole maze (from one fixed start, as maze2d
-    /// evaluates, a deterministic policy scores only 0 or 100).
-    pub fn env(self) -> envs::Result<PointMaze> {
-        match self {
-            Task::Maze(layout) => PointMaze::new(MazeConfig {
+    /// evaluates, a deterministic policy scores only 0 or 100); Meta-World episodes cycle
+    /// the task's seeded goal configurations with the episode seed.
+    pub fn env(self) -> envs::Result<TaskEnv> {
+        Ok(match self {
+            Task::Maze(layout) => TaskEnv::Maze(PointMaze::new(MazeConfig {
                 layout,
                 start: MazeStart::Random,
                 ..MazeConfig::default()
-            }),
-        }
+            })?),
+            Task::MetaWorld(i) => TaskEnv::Sim(Box::new(SimEnv::metaworld(
+                METAWORLD_TASKS[i],
+                0,
+                &sim_python()?,
+            )?)),
+        })
     }
 
-    /// The dataset recipe (seed 0: every method and seed of a sweep shares the data).
-    pub fn datagen(self, scale: Scale) -> MazeDatagenConfig {
+    /// The dataset and the success rate of its episodes (seed 0: every method and seed of a
+    /// sweep shares the data). Meta-World data is generated through the bridge once and
+    /// cached under the pbrl cache directory, keyed by its recipe.
+    pub fn dataset(self, scale: Scale) -> Result<(OfflineDataset, f64)> {
+        let episodes = scale.settings().dataset_episodes;
         match self {
-            Task::Maze(layout) => MazeDatagenConfig {
-                maze: MazeConfig {
-                    layout,
-                    start: MazeStart::Random,
-                    ..MazeConfig::default()
-                },
-                episodes: scale.settings().dataset_episodes,
-                ..MazeDatagenConfig::default()
-            },
+            Task::Maze(layout) => {
+                let g = envs::generate_maze_dataset(&MazeDatagenConfig {
+                    maze: MazeConfig {
+                        layout,
+                        start: MazeStart::Random,
+                        ..MazeConfig::default()
+                    },
+                    episodes,
+                    ..MazeDatagenConfig::default()
+                })?;
+                Ok((g.dataset, g.success_rate))
+            }
+            Task::MetaWorld(i) => {
+                let cfg = MetaWorldDatagenConfig {
+                    task: METAWORLD_TASKS[i].into(),
+                    episodes,
+                    ..MetaWorldDatagenConfig::default()
+                };
+                metaworld_dataset(&cfg)
+            }
         }
     }
 
@@ -77,10 +251,13 @@ impl Task {
     pub fn horizon(self) -> usize {
         match self {
             Task::Maze(l) => l.episode_steps(),
+            Task::MetaWorld(_) => 500,
         }
     }
 
-    /// Query segment length.
+    /// Query segment length: 25 steps (of the maze's 100–250, of Meta-World's 500). The
+    /// paper does not state its default (Fig. 8/9 vary it to 100 and 200); 25 keeps the
+    /// Preference Transformer's cost on a CPU at the point maze's.
     pub fn segment_length(self) -> usize {
         25
     }
@@ -89,8 +266,58 @@ impl Task {
     pub fn iql(self) -> IqlConfig {
         match self {
             Task::Maze(_) => IqlConfig::maze(),
+            Task::MetaWorld(_) => IqlConfig::metaworld(),
         }
     }
+
+    /// Whether the task needs the Python simulator.
+    pub fn needs_simulator(self) -> bool {
+        matches!(self, Task::MetaWorld(_))
+    }
+}
+
+/// A cached Meta-World dataset (`<cache>/datasets/<task>-<recipe hash>.hdf5`, success rate
+/// beside it), generated on first use.
+fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f64)> {
+    let recipe = serde_json::to_string(cfg).map_err(|e| Error::Config {
+        config: "task",
+        field: "datagen",
+        problem: e.to_string(),
+    })?;
+    let key = recipe.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    let dir = envs::sim::cache_dir().join("datasets");
+    let path = dir.join(format!("{}-{key:016x}.hdf5", cfg.task));
+    let meta = path.with_extension("json");
+    if let (Ok(ds), Ok(text)) = (
+        datasets::read_d4rl_hdf5(&path),
+        std::fs::read_to_string(&meta),
+    ) {
+        if let Some(rate) = serde_json::from_str::<serde_json::Value>(&text)
+            .ok()
+            .and_then(|v| v["success_rate"].as_f64())
+        {
+            return Ok((ds, rate));
+        }
+    }
+    let io = |e: std::io::Error| Error::Config {
+        config: "task",
+        field: "dataset cache",
+        problem: format!("{}: {e}", dir.display()),
+    };
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    tracing::info!(task = %cfg.task, episodes = cfg.episodes, "generating the Meta-World dataset");
+    let g = envs::sim::generate_metaworld_dataset(cfg, &sim_python()?, &|_, _| {})?;
+    datasets::write_d4rl_hdf5(&g.dataset, &path)?;
+    let tmp = meta.with_extension("json.tmp");
+    std::fs::write(
+        &tmp,
+        serde_json::json!({ "success_rate": g.success_rate, "recipe": cfg }).to_string(),
+    )
+    .and_then(|_| std::fs::rename(&tmp, &meta))
+    .map_err(io)?;
+    Ok((g.dataset, g.success_rate))
 }
 
 /// A protocol's scale: the paper's, or one that fits a 2-core CPU (always printed with it).

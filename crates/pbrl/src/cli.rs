@@ -38,10 +38,24 @@ pub enum Command {
         #[arg(long, value_delimiter = ',', default_value = "2,5,10,20")]
         budgets: Vec<usize>,
     },
-    /// Tables 1–3 of the paper (Meta-World, AntMaze).
+    /// Tables 1 and 3 of the paper: OPRL, PT, PT+PDS, OPRIDE and True Reward on the Meta-World
+    /// tasks (through the bridge), with the paper's numbers beside ours. Table 2 (AntMaze)
+    /// needs D4RL's files.
     Table {
         /// 1 (10 Meta-World tasks), 2 (AntMaze), 3 (30 Meta-World tasks).
         table: u8,
+        /// Results directory (resumable). Default `results/table<N>`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny`.
+        #[arg(long, default_value = "cpu")]
+        scale: String,
+        /// Seeds per cell (the paper: 5).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Worker threads, one cell each (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        workers: usize,
     },
     /// One cell: dataset → queries → reward → IQL → evaluation, into a run directory.
     Run(RunArgs),
@@ -60,6 +74,10 @@ pub enum Command {
         /// directories (`results/runs`).
         #[arg(long, default_value = "results/demo")]
         dir: PathBuf,
+        /// `markdown` (the score table with the paper's numbers beside ours, then the IQM,
+        /// reward diagnostics and time per method) or `latex` (the score table).
+        #[arg(long, default_value = "markdown", value_parser = ["markdown", "latex"])]
+        format: String,
     },
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
     Chain(ChainArgs),
@@ -402,6 +420,54 @@ pub struct RunArgs {
     pub out: PathBuf,
 }
 
+/// Table 1's Meta-World tasks (the first ten rows of Table 3), as `-v3` names.
+const TABLE_1: [&str; 10] = [
+    "assembly-v3",
+    "basketball-v3",
+    "button-press-wall-v3",
+    "box-close-v3",
+    "coffee-push-v3",
+    "disassemble-v3",
+    "door-close-v3",
+    "handle-pull-side-v3",
+    "peg-insert-side-v3",
+    "push-v3",
+];
+
+/// Table 3's thirty Meta-World tasks, as `-v3` names.
+const TABLE_3: [&str; 30] = [
+    "assembly-v3",
+    "basketball-v3",
+    "bin-picking-v3",
+    "button-press-wall-v3",
+    "box-close-v3",
+    "coffee-push-v3",
+    "dial-turn-v3",
+    "disassemble-v3",
+    "door-close-v3",
+    "door-unlock-v3",
+    "drawer-open-v3",
+    "faucet-close-v3",
+    "hammer-v3",
+    "hand-insert-v3",
+    "handle-press-v3",
+    "handle-pull-side-v3",
+    "lever-pull-v3",
+    "peg-insert-side-v3",
+    "pick-place-v3",
+    "plate-slide-v3",
+    "push-v3",
+    "push-back-v3",
+    "push-wall-v3",
+    "reach-v3",
+    "shelf-place-v3",
+    "soccer-v3",
+    "stick-pull-v3",
+    "sweep-into-v3",
+    "sweep-v3",
+    "window-close-v3",
+];
+
 fn one_thread_per_worker(workers: usize) {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let workers = if workers == 0 { cores } else { workers };
@@ -458,6 +524,18 @@ fn sweep(
         scale,
     };
     one_thread_per_worker(args.workers);
+    // Simulated tasks' data first, once each, every core generating (cells share it).
+    for task in spec.tasks.iter().filter(|t| t.needs_simulator()) {
+        let t = Instant::now();
+        let (data, success) = task.dataset(scale)?;
+        eprintln!(
+            "pbrl {command}: {} dataset ready: {} transitions, success rate {:.0}% ({:.0} s)",
+            task.name(),
+            data.len(),
+            100.0 * success,
+            t.elapsed().as_secs_f64()
+        );
+    }
     let started = Instant::now();
     let cells = spec.cells().len();
     eprintln!(
@@ -477,7 +555,11 @@ fn sweep(
             p.eta_seconds
         );
     })?;
-    let table = report::score_table(&results, scale.name());
+    let table = format!(
+        "{}\n{}",
+        report::score_table(&results, scale.name()),
+        report::aggregate_table(&results)
+    );
     std::fs::write(out.join("table.md"), &table)
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
     println!("{table}");
@@ -551,15 +633,42 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                 Some(budgets),
             )
         }
-        Command::Table { table } => anyhow::bail!(
-            "table {table} needs {}: not available in this build. The native point-maze \
-             comparison is `pbrl demo`; see the README for what runs without Python.",
-            match table {
-                2 => "the D4RL AntMaze files (read support is not built yet)",
-                1 | 3 => "the Meta-World simulator bridge (not built yet)",
-                _ => "a table the paper has (1, 2 or 3)",
-            }
-        ),
+        Command::Table {
+            table,
+            out,
+            scale,
+            seeds,
+            workers,
+        } => {
+            let tasks: Vec<String> = match table {
+                // Table 1 is the first ten rows of Table 3, in the paper's order.
+                1 => TABLE_1.iter().map(|t| t.to_string()).collect(),
+                3 => TABLE_3.iter().map(|t| t.to_string()).collect(),
+                2 => anyhow::bail!(
+                    "table 2 is D4RL AntMaze, whose files cannot be downloaded here: read yours \
+                     with datasets::read_d4rl_hdf5 (see the README); the native point-maze \
+                     comparison is `pbrl demo`"
+                ),
+                _ => anyhow::bail!("the paper has tables 1, 2 and 3; found {table}"),
+            };
+            let args = SweepArgs {
+                out: Some(
+                    out.clone()
+                        .unwrap_or_else(|| PathBuf::from(format!("results/table{table}"))),
+                ),
+                scale: scale.clone(),
+                seeds: *seeds,
+                tasks,
+                methods: Vec::new(),
+                workers: *workers,
+            };
+            sweep(
+                "table",
+                &args,
+                resolve_methods(&["oprl", "pt", "pt-pds", "opride", "true-reward"])?,
+                None,
+            )
+        }
         Command::Run(args) => run_one(args),
         Command::Datagen(cmd) => datagen(cmd),
         Command::Sim(SimCommand::Setup { python }) => {
@@ -575,7 +684,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Report { dir } => {
+        Command::Report { dir, format } => {
             let results = report::load_results(dir)?;
             anyhow::ensure!(
                 !results.is_empty(),
@@ -583,7 +692,12 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                 dir.display()
             );
             let scale = results[0].spec.scale.name();
-            println!("{}", report::score_table(&results, scale));
+            if format == "latex" {
+                println!("{}", report::latex_table(&results, scale));
+            } else {
+                println!("{}", report::score_table(&results, scale));
+                println!("{}", report::aggregate_table(&results));
+            }
             Ok(())
         }
         Command::Chain(args) => chain(args),
@@ -650,4 +764,18 @@ fn chain(args: &ChainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tables_name_real_tasks_with_published_numbers() {
+        for t in TABLE_3 {
+            oprl_baselines::Task::parse(t).expect("a Meta-World task");
+            assert!(oprl_baselines::paper_score(t, "opride").is_some(), "{t}");
+        }
+        assert!(TABLE_1.iter().all(|t| TABLE_3.contains(t)));
+    }
 }

@@ -208,13 +208,11 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
     Ok(out)
 }
 
-/// The comparison table: one row per method, one column per task, mean ± std over seeds,
-/// with the scale in the header and the wall time per cell.
-pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> String {
-    let summary = oprl_baselines::summarize(results);
+/// Methods and tasks of `results` in first-seen order.
+fn rows_and_columns(summary: &[oprl_baselines::ScoreSummary]) -> (Vec<String>, Vec<String>) {
     let mut methods: Vec<String> = Vec::new();
     let mut tasks: Vec<String> = Vec::new();
-    for s in &summary {
+    for s in summary {
         if !methods.contains(&s.method) {
             methods.push(s.method.clone());
         }
@@ -222,12 +220,26 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
             tasks.push(s.task.clone());
         }
     }
+    (methods, tasks)
+}
+
+/// The comparison table: one row per method, one column per task, mean ± std over seeds,
+/// with the scale in the header and the wall time per cell; where the paper published the
+/// same row, its number follows in parentheses.
+pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> String {
+    let summary = oprl_baselines::summarize(results);
+    let (methods, tasks) = rows_and_columns(&summary);
     let mut out = String::new();
     let seeds = summary.iter().map(|s| s.seeds).max().unwrap_or(0);
     let _ = writeln!(
         out,
         "Score (success rate x 100), mean ± std over {seeds} seeds, scale `{scale}` (reduced steps and networks: not the paper's numbers)\n"
     );
+    let any_paper = methods.iter().any(|m| {
+        tasks
+            .iter()
+            .any(|t| oprl_baselines::paper_score(t, m).is_some())
+    });
     let _ = writeln!(out, "| method | {} | s / cell |", tasks.join(" | "));
     let _ = writeln!(out, "|---|{}---|", "---|".repeat(tasks.len()));
     for m in &methods {
@@ -236,7 +248,11 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
         for t in &tasks {
             match summary.iter().find(|s| &s.method == m && &s.task == t) {
                 Some(s) => {
-                    let _ = write!(row, " {:.1} ± {:.1} |", s.mean, s.std);
+                    let _ = write!(row, " {:.1} ± {:.1}", s.mean, s.std);
+                    if let Some((pm, ps)) = oprl_baselines::paper_score(t, m) {
+                        let _ = write!(row, " ({pm:.1} ± {ps:.1})");
+                    }
+                    row.push_str(" |");
                     secs.push(s.seconds);
                 }
                 None => row.push_str(" – |"),
@@ -246,5 +262,103 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
         let _ = write!(row, " {mean_secs:.0} |");
         let _ = writeln!(out, "{row}");
     }
+    if any_paper {
+        let _ = writeln!(
+            out,
+            "\nIn parentheses: the paper's number for the same method and task ({}).",
+            oprl_baselines::paper_source()
+        );
+    }
+    out
+}
+
+/// Per method: the IQM of every run (all tasks and seeds) with its 95% stratified-bootstrap
+/// interval, the data's and the learned reward's diagnostics, and where the time of a cell
+/// goes.
+pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
+    let summary = oprl_baselines::summarize(results);
+    let (methods, tasks) = rows_and_columns(&summary);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "| method | IQM [95% CI] | label acc. | held-out pair acc. | reward corr. | s queries | s IQL | s eval | s total |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    for m in &methods {
+        let runs: Vec<&oprl_baselines::CellResult> = results
+            .iter()
+            .filter(|r| &r.spec.method.name == m)
+            .collect();
+        let groups: Vec<Vec<f64>> = tasks
+            .iter()
+            .map(|t| {
+                runs.iter()
+                    .filter(|r| &r.spec.task.name() == t)
+                    .map(|r| r.score)
+                    .collect()
+            })
+            .collect();
+        let (p, lo, hi) = oprl_baselines::iqm_with_ci(&groups, 2000, 0.95, 0);
+        let n = runs.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&oprl_baselines::CellResult) -> f64| {
+            runs.iter().map(|r| f(r)).sum::<f64>() / n
+        };
+        let reward = |f: &dyn Fn(&oprl_baselines::RewardDiagnostics) -> f64| -> String {
+            let v: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.reward.as_ref().map(f))
+                .collect();
+            if v.is_empty() {
+                "–".into()
+            } else {
+                format!("{:.2}", v.iter().sum::<f64>() / v.len() as f64)
+            }
+        };
+        let _ = writeln!(
+            out,
+            "| {m} | {p:.1} [{lo:.1}, {hi:.1}] | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} |",
+            reward(&|d| d.label_accuracy),
+            reward(&|d| d.pair_accuracy),
+            reward(&|d| d.reward_correlation),
+            mean(&|r| r.timings.queries + r.timings.relabel),
+            mean(&|r| r.timings.iql),
+            mean(&|r| r.timings.evaluation),
+            mean(&|r| r.timings.total),
+        );
+    }
+    out
+}
+
+/// The score table as a LaTeX `tabular` (booktabs), mean ± std over seeds.
+pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> String {
+    let summary = oprl_baselines::summarize(results);
+    let (methods, tasks) = rows_and_columns(&summary);
+    let esc = |x: &str| x.replace('_', "\\_");
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "% pbrl report, scale {scale}: success rate x 100, mean ± std over seeds"
+    );
+    let _ = writeln!(out, "\\begin{{tabular}}{{l{}}}", "c".repeat(tasks.len()));
+    let _ = writeln!(out, "\\toprule");
+    let _ = writeln!(
+        out,
+        "Method & {} \\\\",
+        tasks.iter().map(|t| esc(t)).collect::<Vec<_>>().join(" & ")
+    );
+    let _ = writeln!(out, "\\midrule");
+    for m in &methods {
+        let cells: Vec<String> = tasks
+            .iter()
+            .map(
+                |t| match summary.iter().find(|s| &s.method == m && &s.task == t) {
+                    Some(s) => format!("${:.1} \\pm {:.1}$", s.mean, s.std),
+                    None => "--".into(),
+                },
+            )
+            .collect();
+        let _ = writeln!(out, "{} & {} \\\\", esc(m), cells.join(" & "));
+    }
+    let _ = writeln!(out, "\\bottomrule\n\\end{{tabular}}");
     out
 }

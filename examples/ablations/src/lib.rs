@@ -9,7 +9,7 @@
 
 use anyhow::Context;
 
-use envs::{generate_maze_dataset, MazeLayout};
+use envs::MazeLayout;
 use oprl_baselines::seeds::parallel_map;
 use oprl_baselines::{
     learn_reward, run_cell, CellSpec, MethodConfig, RewardDiagnostics, Scale, Task,
@@ -78,7 +78,7 @@ pub fn compare(
     }
     let task = Task::Maze(MazeLayout::Umaze);
     let scale = Scale::Cpu;
-    let dataset = generate_maze_dataset(&task.datagen(scale))?.dataset;
+    let dataset = task.dataset(scale)?.0;
     let specs: Vec<CellSpec> = variants
         .iter()
         .flat_map(|m| {

@@ -1,0 +1,120 @@
+//! Aggregate statistics of a comparison: the interquartile mean with a stratified bootstrap
+//! confidence interval (as `rliable` reports few-seed RL results), and the paper's published
+//! numbers for the same rows.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::Deserialize;
+
+/// The interquartile mean: the mean of the middle half of the sorted values, the quartile
+/// boundaries weighted fractionally (so it is defined for any count; for 1–2 values it is
+/// their mean, for 3 the middle value).
+pub fn iqm(values: &[f64]) -> f64 {
+    let n = values.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    // Each value covers [i/n, (i+1)/n) of the distribution; keep the mass in [¼, ¾).
+    let (lo, hi) = (0.25, 0.75);
+    let (mut sum, mut mass) = (0.0, 0.0);
+    for (i, &x) in v.iter().enumerate() {
+        let (a, b) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+        let w = (b.min(hi) - a.max(lo)).max(0.0);
+        sum += w * x;
+        mass += w;
+    }
+    sum / mass
+}
+
+/// The IQM of all runs of `groups` (one group per task: that task's seeds) and its
+/// `level` (e.g. 0.95) confidence interval from `resamples` stratified bootstrap resamples
+/// (seeds resampled with replacement within each task), seeded.
+pub fn iqm_with_ci(
+    groups: &[Vec<f64>],
+    resamples: usize,
+    level: f64,
+    seed: u64,
+) -> (f64, f64, f64) {
+    let all: Vec<f64> = groups.iter().flatten().copied().collect();
+    let point = iqm(&all);
+    if all.is_empty() || resamples == 0 {
+        return (point, point, point);
+    }
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut stats = Vec::with_capacity(resamples);
+    let mut sample = Vec::with_capacity(all.len());
+    for _ in 0..resamples {
+        sample.clear();
+        for g in groups.iter().filter(|g| !g.is_empty()) {
+            for _ in 0..g.len() {
+                sample.push(g[rng.random_range(0..g.len())]);
+            }
+        }
+        stats.push(iqm(&sample));
+    }
+    stats.sort_by(f64::total_cmp);
+    let q = |p: f64| stats[((p * (stats.len() - 1) as f64).round() as usize).min(stats.len() - 1)];
+    let tail = (1.0 - level) / 2.0;
+    (point, q(tail), q(1.0 - tail))
+}
+
+#[derive(Deserialize)]
+struct PaperTable {
+    source: String,
+    tasks: std::collections::BTreeMap<String, std::collections::BTreeMap<String, [f64; 2]>>,
+}
+
+fn paper_table() -> &'static PaperTable {
+    static TABLE: std::sync::OnceLock<PaperTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        serde_json::from_str(include_str!("../paper/metaworld.json")).unwrap_or(PaperTable {
+            source: String::new(),
+            tasks: Default::default(),
+        })
+    })
+}
+
+/// The paper's score (mean, std over 5 seeds, 10 queries, paper scale) for `method` on
+/// `task` (our `-v3` name of its `-v2` task), where it published one: OPRL, PT, PT+PDS,
+/// OPRIDE and True Reward on the 30 Meta-World tasks of its Table 3.
+pub fn paper_score(task: &str, method: &str) -> Option<(f64, f64)> {
+    paper_table()
+        .tasks
+        .get(task)
+        .and_then(|m| m.get(method))
+        .map(|v| (v[0], v[1]))
+}
+
+/// Where [`paper_score`]'s numbers come from.
+pub fn paper_source() -> &'static str {
+    &paper_table().source
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iqm_trims_the_outer_quartiles() {
+        assert_eq!(iqm(&[1.0, 2.0, 3.0, 4.0]), 2.5);
+        // 8 values: the middle four.
+        assert_eq!(iqm(&[0.0, 0.0, 1.0, 2.0, 3.0, 4.0, 100.0, 100.0]), 2.5);
+        assert_eq!(iqm(&[5.0, 1.0, 9.0]), 5.0);
+        assert_eq!(iqm(&[7.0]), 7.0);
+        let (p, lo, hi) = iqm_with_ci(&[vec![1.0, 2.0, 3.0], vec![10.0, 11.0, 12.0]], 500, 0.95, 0);
+        assert!(lo <= p && p <= hi, "{lo} {p} {hi}");
+        let (p, lo, hi) = iqm_with_ci(&[vec![4.0; 3], vec![4.0; 3]], 100, 0.95, 0);
+        assert_eq!((p, lo, hi), (4.0, 4.0, 4.0));
+    }
+
+    #[test]
+    fn the_paper_numbers_are_there_for_the_reproduced_rows() {
+        assert_eq!(paper_score("push-v3", "opride"), Some((76.0, 0.2)));
+        assert_eq!(paper_score("hammer-v3", "true-reward"), Some((96.3, 0.6)));
+        assert_eq!(paper_score("coffee-push-v3", "oprl"), Some((1.7, 1.7)));
+        assert_eq!(paper_score("push-v3", "pt-ob"), None);
+        assert!(paper_source().contains("Table 3"));
+    }
+}
