@@ -451,6 +451,13 @@ fn flat_columns(
     ))
 }
 
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })
+}
+
 fn write_array(path: PathBuf, values: &[i64], wide: bool, report: &mut ExportReport) -> Result<()> {
     let array = crate::pickle::NdArray::from_i64(values, wide).map_err(|e| fail(&path, e))?;
     crate::pickle::write_pickle(&PyValue::Array(array), &path)?;
@@ -468,10 +475,7 @@ pub fn export_pt_labels(
     indexing: FlatIndexing,
 ) -> Result<ExportReport> {
     let dir = dir.as_ref();
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    create_dir(dir)?;
     let (
         FlatColumns {
             first,
@@ -515,10 +519,7 @@ pub fn export_unirlhf_labels(
     indexing: FlatIndexing,
 ) -> Result<ExportReport> {
     let dir = dir.as_ref();
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    create_dir(dir)?;
     let (
         FlatColumns {
             first,

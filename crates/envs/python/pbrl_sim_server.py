@@ -59,6 +59,27 @@ def policy_class(task):
     raise ValueError(f"no scripted policy for {task}")
 
 
+def step_all(envs, actions):
+    """Steps every env with its action: observations (flattened), rewards and the
+    terminated, truncated and success flags (`info["success"]` at this step; Meta-World's
+    float, gymnasium-robotics' bool)."""
+    obs, rew, term, trunc, succ = [], [], [], [], []
+    for env, a in zip(envs, actions):
+        o, r, te, tr, info = env.step(a)
+        obs.append(flatten(o))
+        rew.append(r)
+        term.append(te)
+        trunc.append(tr)
+        succ.append(bool(info.get("success", info.get("is_success", False))))
+    return (
+        np.stack(obs),
+        np.asarray(rew, np.float32),
+        np.asarray(term, np.uint8),
+        np.asarray(trunc, np.uint8),
+        np.asarray(succ, np.uint8),
+    )
+
+
 class MetaWorld:
     def __init__(self, task, seed, num_envs):
         import metaworld
@@ -93,21 +114,7 @@ class MetaWorld:
         return np.stack(out)
 
     def step(self, actions):
-        obs, rew, term, trunc, succ = [], [], [], [], []
-        for env, a in zip(self.envs, actions):
-            o, r, te, tr, info = env.step(a)
-            obs.append(np.asarray(o, dtype=np.float32))
-            rew.append(r)
-            term.append(te)
-            trunc.append(tr)
-            succ.append(bool(info.get("success", 0.0)))
-        return (
-            np.stack(obs),
-            np.asarray(rew, np.float32),
-            np.asarray(term, np.uint8),
-            np.asarray(trunc, np.uint8),
-            np.asarray(succ, np.uint8),
-        )
+        return step_all(self.envs, actions)
 
     def expert(self, obs):
         return np.stack([np.asarray(self.policy.get_action(o), np.float32) for o in obs])
@@ -159,21 +166,7 @@ class Gymnasium:
         return np.stack([flatten(env.reset(seed=int(s))[0]) for env, s in zip(self.envs, seeds)])
 
     def step(self, actions):
-        obs, rew, term, trunc, succ = [], [], [], [], []
-        for env, a in zip(self.envs, actions):
-            o, r, te, tr, info = env.step(a)
-            obs.append(flatten(o))
-            rew.append(r)
-            term.append(te)
-            trunc.append(tr)
-            succ.append(bool(info.get("success", info.get("is_success", False))))
-        return (
-            np.stack(obs),
-            np.asarray(rew, np.float32),
-            np.asarray(term, np.uint8),
-            np.asarray(trunc, np.uint8),
-            np.asarray(succ, np.uint8),
-        )
+        return step_all(self.envs, actions)
 
     def expert(self, obs):
         raise ValueError("no scripted expert for Gymnasium environments (Meta-World only)")

@@ -7,6 +7,8 @@ use rand::{Rng, SeedableRng};
 use datasets::{OfflineDataset, Segment};
 
 use crate::error::{Error, Result};
+use crate::model::RewardModel;
+use crate::relabel::{relabel_rewards, RelabelConfig, RelabelWindow};
 
 /// Pearson correlation of two series (0 when either is constant).
 pub fn pearson(a: &[f32], b: &[f32]) -> f64 {
@@ -76,6 +78,37 @@ pub fn pair_accuracy(
     } else {
         right as f64 / counted as f64
     })
+}
+
+/// [`pair_accuracy`] of a model: relabels every transition of `dataset` (which must keep its
+/// reward column) in blocks of `segment_length` steps, then ranks random `pool` pairs.
+pub fn model_pair_accuracy(
+    model: &(impl RewardModel + ?Sized),
+    dataset: &OfflineDataset,
+    pool: &[Segment],
+    segment_length: usize,
+    seed: u64,
+) -> Result<f64> {
+    let truth = dataset
+        .columns()
+        .rewards
+        .as_ref()
+        .ok_or_else(|| Error::Shape {
+            what: "dataset rewards",
+            expected: "a reward column to compare with".into(),
+            found: format!("none in {}", dataset.metadata().source),
+        })?;
+    let rewards = relabel_rewards(
+        model,
+        dataset,
+        &RelabelConfig {
+            window: RelabelWindow::Blocks {
+                length: segment_length,
+            },
+            chunk: 256,
+        },
+    )?;
+    pair_accuracy(dataset, pool, &rewards, truth, seed)
 }
 
 #[cfg(test)]

@@ -65,7 +65,7 @@ pub mod transformer;
 /// The data vocabulary (datasets, segments, label sets, file formats), re-exported so that a
 /// program can depend on this crate alone.
 pub use datasets;
-pub use diagnostics::{pair_accuracy, pearson};
+pub use diagnostics::{model_pair_accuracy, pair_accuracy, pearson};
 pub use error::{Error, Result};
 pub use linear::{
     confidence_radius, ConfidenceSet, LinearInputs, LinearRewardConfig, LinearRewardModel,

@@ -11,8 +11,8 @@ use envs::{generate_maze_dataset, MazeConfig, MazeDatagenConfig, MazeLayout, Maz
 use pref_model::bradley_terry::{cross_entropy_grad, loss_and_accuracy};
 use pref_model::model::check_batch;
 use pref_model::{
-    pair_accuracy, relabel_rewards, FitReport, MlpConfig, MlpRewardModel, NeuralConfig,
-    PreferenceLearner, RelabelConfig, RelabelWindow, RewardAggregate, RewardModel, TrainConfig,
+    model_pair_accuracy, FitReport, MlpConfig, MlpRewardModel, NeuralConfig, PreferenceLearner,
+    RewardAggregate, RewardModel, TrainConfig,
 };
 use query_strategy::{
     run_query_loop, QueryLoopConfig, RetrainSchedule, ScriptedTeacher, UniformStrategy,
@@ -186,20 +186,7 @@ fn accuracy_after_queries<M: PreferenceLearner>(
         |_, _| Ok(()),
     )?;
     // ANCHOR_END: plug
-    let rewards = relabel_rewards(
-        &*model,
-        dataset,
-        &RelabelConfig {
-            window: RelabelWindow::Blocks { length: 25 },
-            chunk: 256,
-        },
-    )?;
-    let truth = dataset
-        .columns()
-        .rewards
-        .clone()
-        .context("the generated dataset keeps its reward column")?;
-    Ok(pair_accuracy(dataset, pool, &rewards, &truth, 99)?)
+    Ok(model_pair_accuracy(&*model, dataset, pool, 25, 99)?)
 }
 
 fn main() -> anyhow::Result<()> {

@@ -10,8 +10,8 @@ use rand::Rng;
 use datasets::{OfflineDataset, PreferencePair, PreferenceSet, Segment, WeightedSegment};
 use envs::{generate_maze_dataset, MazeConfig, MazeDatagenConfig, MazeLayout, MazeStart};
 use pref_model::{
-    pair_accuracy, preference_probabilities, relabel_rewards, MlpConfig, MlpRewardModel,
-    NeuralConfig, RelabelConfig, RelabelWindow, RewardAggregate, TrainConfig,
+    model_pair_accuracy, preference_probabilities, MlpConfig, MlpRewardModel, NeuralConfig,
+    RewardAggregate, TrainConfig,
 };
 use query_strategy::{
     already_asked, run_query_loop, QueryContext, QueryLoopConfig, QueryStrategy, RetrainSchedule,
@@ -120,20 +120,7 @@ fn learned_accuracy(
         |_, _| Ok(()),
     )?;
     // ANCHOR_END: plug
-    let rewards = relabel_rewards(
-        &model,
-        dataset,
-        &RelabelConfig {
-            window: RelabelWindow::Blocks { length: 25 },
-            chunk: 256,
-        },
-    )?;
-    let truth = dataset
-        .columns()
-        .rewards
-        .clone()
-        .context("the generated dataset keeps its reward column")?;
-    Ok(pair_accuracy(dataset, pool, &rewards, &truth, 99)?)
+    Ok(model_pair_accuracy(&model, dataset, pool, 25, 99)?)
 }
 
 fn main() -> anyhow::Result<()> {
