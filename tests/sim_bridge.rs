@@ -178,3 +178,32 @@ fn gymnasium_robotics_mazes_run_through_the_bridge() {
         assert_eq!(env.step_all(&vec![0.0; 2 * act_dim]).unwrap().len(), 2);
     }
 }
+
+#[test]
+fn rendering_gives_frames_of_the_requested_size() {
+    let Some(py) = python() else { return };
+    for task in [
+        SimTask::gymnasium("PointMaze_UMaze-v3"),
+        SimTask::metaworld("push-v3", 0),
+    ] {
+        let mut env = SimEnv::new_rendering(task.clone(), 1, (64, 48), &py).unwrap();
+        env.reset(0).unwrap();
+        let frame = env.render(0).unwrap();
+        assert_eq!((frame.width, frame.height), (64, 48), "{task:?}");
+        assert_eq!(frame.rgb.len(), 64 * 48 * 3);
+        // A picture, not a blank buffer.
+        let (lo, hi) = frame
+            .rgb
+            .iter()
+            .fold((255u8, 0u8), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+        assert!(hi > lo + 30, "{task:?}: pixel range {lo}..{hi}");
+        assert!(frame.to_ppm().starts_with(b"P6\n64 48\n255\n"));
+        assert!(env.render(1).is_err(), "only one copy");
+    }
+    // Without a render size the server says how to get one, and lives on.
+    let mut env = SimEnv::new(SimTask::gymnasium("PointMaze_UMaze-v3"), 1, &py).unwrap();
+    env.reset(0).unwrap();
+    let err = env.render(0).unwrap_err().to_string();
+    assert!(err.contains("render size"), "{err}");
+    env.step(&[0.0, 0.0]).unwrap();
+}

@@ -6,12 +6,14 @@ crate's `SimBridge` spawns it with the venv that `pbrl sim setup` creates.
 Frames, little-endian: request  = u32 length, u8 op, payload
                        response = u32 length, u8 status (0 ok, 1 error), payload
 ops: 1 CREATE  (JSON {"kind": "metaworld" | "gymnasium", "task", "seed", "num_envs",
-                      "kwargs"})                          -> JSON spec
+                      "kwargs", "render": [width, height] | null}) -> JSON spec
      2 RESET   (u64 seed per env)                          -> f32 obs [n, obs]
      3 STEP    (f32 actions [n, act])                      -> f32 obs, f32 reward [n],
                                                               u8 terminated, truncated, success [n]
      4 EXPERT  (f32 obs [n, obs])                          -> f32 actions of the scripted policy
      5 CLOSE   ()                                          -> ()
+     6 RENDER  (u32 env index)                             -> u32 height, u32 width,
+                                                              u8 RGB [height, width, 3]
 """
 import json
 import os
@@ -20,7 +22,9 @@ import sys
 import warnings
 
 warnings.filterwarnings("ignore")
-os.environ.setdefault("MUJOCO_GL", "egl")
+# Offscreen software rendering (libosmesa6) works on a machine without a GPU or display.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 import numpy as np  # noqa: E402
 
@@ -81,13 +85,17 @@ def step_all(envs, actions):
 
 
 class MetaWorld:
-    def __init__(self, task, seed, num_envs):
+    def __init__(self, task, seed, num_envs, render):
         import metaworld
 
         self.mt1 = metaworld.MT1(task, seed=seed)
+        self.render = render
         self.envs = []
+        extra = {}
+        if render:
+            extra = {"render_mode": "rgb_array", "width": render[0], "height": render[1]}
         for _ in range(num_envs):
-            env = self.mt1.train_classes[task]()
+            env = self.mt1.train_classes[task](**extra)
             env.set_task(self.mt1.train_tasks[0])
             self.envs.append(env)
         self.tasks = self.mt1.train_tasks
@@ -135,7 +143,7 @@ def flatten(obs):
 
 
 class Gymnasium:
-    def __init__(self, env_id, num_envs, kwargs):
+    def __init__(self, env_id, num_envs, kwargs, render):
         import gymnasium as gym
 
         try:
@@ -144,6 +152,9 @@ class Gymnasium:
             gym.register_envs(gymnasium_robotics)
         except ImportError:
             pass
+        self.render = render
+        if render:
+            kwargs = {"render_mode": "rgb_array", "width": render[0], "height": render[1], **kwargs}
         self.envs = [gym.make(env_id, **kwargs) for _ in range(num_envs)]
         env = self.envs[0]
         obs, _ = env.reset(seed=0)
@@ -182,10 +193,11 @@ def main():
             if op == 1:
                 req = json.loads(payload.decode())
                 kind, n = req.get("kind"), int(req.get("num_envs", 1))
+                render = req.get("render")
                 if kind == "metaworld":
-                    sim = MetaWorld(req["task"], int(req.get("seed", 0)), n)
+                    sim = MetaWorld(req["task"], int(req.get("seed", 0)), n, render)
                 elif kind == "gymnasium":
-                    sim = Gymnasium(req["task"], n, req.get("kwargs") or {})
+                    sim = Gymnasium(req["task"], n, req.get("kwargs") or {}, render)
                 else:
                     raise ValueError(f"unknown simulator kind {kind!r}")
                 reply(0, json.dumps(sim.spec).encode())
@@ -199,6 +211,13 @@ def main():
             elif op == 4:
                 obs = np.frombuffer(payload, dtype="<f4").reshape(len(sim.envs), -1)
                 reply(0, sim.expert(obs).astype("<f4").tobytes())
+            elif op == 6:
+                (i,) = struct.unpack("<I", payload)
+                if not sim.render:
+                    raise ValueError("rendering is off: create the simulator with a render size")
+                img = sim.envs[i].render()
+                img = np.ascontiguousarray(img, dtype=np.uint8)
+                reply(0, struct.pack("<II", img.shape[0], img.shape[1]) + img.tobytes())
             elif op == 5:
                 reply(0)
                 return

@@ -200,15 +200,38 @@ impl SimTask {
         }
     }
 
-    fn create_request(&self, num_envs: usize) -> serde_json::Value {
+    fn create_request(&self, num_envs: usize, render: Option<(u32, u32)>) -> serde_json::Value {
+        let render = render.map(|(w, h)| [w, h]);
         match self {
             SimTask::MetaWorld { task, seed } => serde_json::json!({
-                "kind": "metaworld", "task": task, "seed": seed, "num_envs": num_envs
+                "kind": "metaworld", "task": task, "seed": seed, "num_envs": num_envs,
+                "render": render
             }),
             SimTask::Gymnasium { id, kwargs } => serde_json::json!({
-                "kind": "gymnasium", "task": id, "kwargs": kwargs, "num_envs": num_envs
+                "kind": "gymnasium", "task": id, "kwargs": kwargs, "num_envs": num_envs,
+                "render": render
             }),
         }
+    }
+}
+
+/// An RGB frame from [`SimEnv::render`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Frame {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Row-major RGB bytes, `height × width × 3`.
+    pub rgb: Vec<u8>,
+}
+
+impl Frame {
+    /// The frame as a binary PPM image (viewable everywhere, convertible to PNG).
+    pub fn to_ppm(&self) -> Vec<u8> {
+        let mut out = format!("P6\n{} {}\n255\n", self.width, self.height).into_bytes();
+        out.extend_from_slice(&self.rgb);
+        out
     }
 }
 
@@ -334,6 +357,7 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
 pub struct SimEnv {
     task: SimTask,
     num_envs: usize,
+    render: Option<(u32, u32)>,
     python: PathBuf,
     script: PathBuf,
     process: Option<Process>,
@@ -350,6 +374,26 @@ pub type MetaWorldEnv = SimEnv;
 impl SimEnv {
     /// Starts a server hosting `num_envs` copies of `task`, using `python` (see [`python`]).
     pub fn new(task: SimTask, num_envs: usize, python: &Path) -> Result<Self> {
+        Self::start_server(task, num_envs, None, python)
+    }
+
+    /// [`SimEnv::new`] with offscreen rendering at `width × height` pixels (software OpenGL:
+    /// the system's OSMesa library, Debian's `libosmesa6`), for [`SimEnv::render`].
+    pub fn new_rendering(
+        task: SimTask,
+        num_envs: usize,
+        (width, height): (u32, u32),
+        python: &Path,
+    ) -> Result<Self> {
+        Self::start_server(task, num_envs, Some((width, height)), python)
+    }
+
+    fn start_server(
+        task: SimTask,
+        num_envs: usize,
+        render: Option<(u32, u32)>,
+        python: &Path,
+    ) -> Result<Self> {
         if num_envs == 0 {
             return Err(Error::Config {
                 config: "simulator",
@@ -370,10 +414,11 @@ impl SimEnv {
                 .and_then(|_| std::fs::rename(&tmp, &script))
                 .map_err(|e| sim_err(format!("writing {}: {e}", script.display()), false))?;
         }
-        let (process, spec) = Self::start(&task, num_envs, python, &script)?;
+        let (process, spec) = Self::start(&task, num_envs, render, python, &script)?;
         Ok(Self {
             task,
             num_envs,
+            render,
             python: python.to_path_buf(),
             script,
             process: Some(process),
@@ -391,11 +436,12 @@ impl SimEnv {
     fn start(
         task: &SimTask,
         num_envs: usize,
+        render: Option<(u32, u32)>,
         python: &Path,
         script: &Path,
     ) -> Result<(Process, SimSpec)> {
         let mut p = Process::spawn(python, script)?;
-        let req = task.create_request(num_envs);
+        let req = task.create_request(num_envs, render);
         let resp = p.call(1, req.to_string().as_bytes(), Duration::from_secs(120))?;
         let spec: SimSpec = serde_json::from_slice(&resp)
             .map_err(|e| sim_err(format!("bad CREATE reply: {e}"), false))?;
@@ -419,7 +465,13 @@ impl SimEnv {
 
     fn call(&mut self, op: u8, payload: &[u8]) -> Result<Vec<u8>> {
         if self.process.is_none() {
-            let (p, _) = Self::start(&self.task, self.num_envs, &self.python, &self.script)?;
+            let (p, _) = Self::start(
+                &self.task,
+                self.num_envs,
+                self.render,
+                &self.python,
+                &self.script,
+            )?;
             self.process = Some(p);
             self.restarts += 1;
             tracing::warn!(task = %self.task.name(), restarts = self.restarts, "simulator restarted");
@@ -449,6 +501,33 @@ impl SimEnv {
     pub fn expert_action(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
         let bytes: Vec<u8> = obs.iter().flat_map(|x| x.to_le_bytes()).collect();
         Ok(f32s(&self.call(4, &bytes)?))
+    }
+
+    /// The current RGB frame of copy `copy` (the server must be started with
+    /// [`SimEnv::new_rendering`]).
+    pub fn render(&mut self, copy: usize) -> Result<Frame> {
+        if copy >= self.num_envs {
+            return Err(Error::Config {
+                config: "simulator",
+                field: "render copy",
+                problem: format!("copy {copy} of a server hosting {}", self.num_envs),
+            });
+        }
+        let resp = self.call(6, &(copy as u32).to_le_bytes())?;
+        let dim = |i: usize| -> Option<usize> {
+            Some(u32::from_le_bytes(resp.get(i..i + 4)?.try_into().ok()?) as usize)
+        };
+        match (dim(0), dim(4)) {
+            (Some(height), Some(width)) if resp.len() == 8 + height * width * 3 => Ok(Frame {
+                width,
+                height,
+                rgb: resp[8..].to_vec(),
+            }),
+            _ => Err(sim_err(
+                format!("bad RENDER reply of {} bytes", resp.len()),
+                false,
+            )),
+        }
     }
 
     /// Resets every copy (copy `i` with `seeds[i]`); the observations, `[num_envs, obs_dim]`.
