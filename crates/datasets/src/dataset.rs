@@ -80,6 +80,14 @@ fn check_finite(column: &str, values: &[f32]) -> Result<()> {
 /// FNV-1a, 64 bit: a stable, dependency-free content hash (identity, not security).
 struct Fnv(u64);
 
+/// The 64-bit FNV-1a hash of `bytes` (the hash behind [`OfflineDataset::hash`]): stable across
+/// runs and platforms, for cache keys and file ids, not for security.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h = Fnv::new();
+    h.bytes(bytes);
+    h.0
+}
+
 impl Fnv {
     fn new() -> Self {
         Fnv(0xcbf2_9ce4_8422_2325)

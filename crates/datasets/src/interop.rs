@@ -529,16 +529,10 @@ pub fn export_unirlhf_labels(
         },
         mut report,
     ) = flat_columns(labels, dataset, indexing)?;
-    let fnv = |seed: u64, bytes: &[u8]| {
-        bytes.iter().fold(seed, |h, &b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-        })
-    };
-    let text = labels.to_json();
     let id = format!(
         "{:016x}{:016x}",
-        fnv(0xcbf2_9ce4_8422_2325, text.as_bytes()),
-        fnv(0x8422_2325_cbf2_9ce4, dataset.hash().as_bytes())
+        crate::dataset::fnv1a64(labels.to_json().as_bytes()),
+        crate::dataset::fnv1a64(dataset.hash().as_bytes())
     );
     let suffix = format!(
         "domain_{domain}_env_{env}_num_{}_len_{length}_{id}.pkl",

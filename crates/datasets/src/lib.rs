@@ -48,7 +48,8 @@ pub mod testing;
 
 pub use batch::SegmentBatch;
 pub use dataset::{
-    DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView, Transition,
+    fnv1a64, DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView,
+    Transition,
 };
 pub use error::{Error, Result};
 pub use formats::{read_d4rl_hdf5, read_minari_hdf5, read_npz, write_d4rl_hdf5, write_npz};

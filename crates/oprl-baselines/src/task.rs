@@ -284,9 +284,7 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
         field: "datagen",
         problem: e.to_string(),
     })?;
-    let key = recipe.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    });
+    let key = datasets::fnv1a64(recipe.as_bytes());
     let dir = envs::sim::cache_dir().join("datasets");
     let path = dir.join(format!("{}-{key:016x}.hdf5", cfg.task));
     let meta = path.with_extension("json");
