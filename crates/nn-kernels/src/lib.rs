@@ -32,6 +32,6 @@ pub mod mlp;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
-pub use linalg::{matmul, measure_sgemm_gflops, Transpose};
+pub use linalg::{matmul, matmul_threads, measure_sgemm_gflops, Transpose};
 pub use mlp::{MlpShape, MlpWorkspace, StackedMlp};
 pub use rng::SplitMix64;

@@ -36,6 +36,24 @@ pub fn matmul(
     n: usize,
     accumulate: bool,
 ) {
+    matmul_threads(c, a, ta, b, tb, m, k, n, accumulate, 1);
+}
+
+/// [`matmul`] on up to `threads` threads of rayon's pool (the gemm crate splits the output
+/// into blocks); `threads = 1` is [`matmul`]. Worth it only for large products.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_threads(
+    c: &mut [f32],
+    a: &[f32],
+    ta: Transpose,
+    b: &[f32],
+    tb: Transpose,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+    threads: usize,
+) {
     assert_eq!(c.len(), m * n, "matmul: C must be {m}x{n}");
     assert_eq!(a.len(), m * k, "matmul: A must hold {m}x{k}");
     assert_eq!(b.len(), k * n, "matmul: B must hold {k}x{n}");
@@ -80,7 +98,11 @@ pub fn matmul(
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            if threads > 1 {
+                gemm::Parallelism::Rayon(threads)
+            } else {
+                gemm::Parallelism::None
+            },
         );
     }
 }

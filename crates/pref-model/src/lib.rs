@@ -53,6 +53,7 @@
 pub mod bradley_terry;
 pub mod diagnostics;
 pub mod error;
+pub mod fused;
 pub mod linear;
 pub mod linear_ensemble;
 pub mod mlp;

@@ -832,9 +832,13 @@ impl<N: MemberNet> NeuralRewardModel<N> {
 
 /// Masked mean over steps of `x · w`: `Σ_t w_t x_t / Σ_t mask_t`, `[M, B, T] → [M, B]`.
 pub fn masked_weighted_mean(x: &Tensor, batch: &BatchTensors) -> Result<Tensor> {
-    let num = x.broadcast_mul(&batch.weights)?.sum(D::Minus1)?;
+    masked_mean(&x.broadcast_mul(&batch.weights)?, batch)
+}
+
+/// Mean over real steps `Σ_t x_t / T_valid` (no weights), `[M, B, T] → [M, B]`.
+pub fn masked_mean(x: &Tensor, batch: &BatchTensors) -> Result<Tensor> {
     let den = batch.mask.sum(D::Minus1)?.clamp(1.0, f64::INFINITY)?;
-    Ok(num.broadcast_div(&den)?)
+    Ok(x.sum(D::Minus1)?.broadcast_div(&den)?)
 }
 
 /// Weighted sum over steps `Σ_t w_t x_t`, `[M, B, T] → [M, B]`.

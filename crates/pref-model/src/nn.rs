@@ -119,8 +119,22 @@ impl BatchedLinear {
         })
     }
 
-    /// `x: [M, N, in] → [M, N, out]`.
+    /// The weight `[M, in, out]` and bias `[M, 1, out]`.
+    pub fn weight_and_bias(&self) -> (&Tensor, &Tensor) {
+        (self.w.as_tensor(), self.b.as_tensor())
+    }
+
+    /// `x: [M, N, in] → [M, N, out]`: one fused op on the CPU ([`crate::fused::linear`]),
+    /// a batched matmul and a broadcast add elsewhere.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
+            return crate::fused::linear(x, self.w.as_tensor(), self.b.as_tensor());
+        }
+        self.forward_composed(x)
+    }
+
+    /// The composition of candle ops (the reference the fused op is tested against).
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         Ok(x.matmul(self.w.as_tensor())?
             .broadcast_add(self.b.as_tensor())?)
     }
@@ -150,8 +164,22 @@ impl BatchedLayerNorm {
         })
     }
 
-    /// `x: [M, N, dim]`.
+    /// `x: [M, N, dim]`: one fused op on the CPU ([`crate::fused::layer_norm`]), a
+    /// composition of primitive ops elsewhere.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
+            return crate::fused::layer_norm(
+                x,
+                self.gain.as_tensor(),
+                self.bias.as_tensor(),
+                self.eps,
+            );
+        }
+        self.forward_composed(x)
+    }
+
+    /// The composition of primitive ops (the reference the fused op is tested against).
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let mean = x.mean_keepdim(D::Minus1)?;
         let centred = x.broadcast_sub(&mean)?;
         let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
@@ -231,13 +259,17 @@ pub fn expand(t: &Tensor, shape: &[usize]) -> Result<Tensor> {
 }
 
 /// Seeded inverted dropout: zero each entry with probability `p`, scale the rest by
-/// `1 / (1 − p)`. A no-op when `rng` is `None` (evaluation) or `p = 0`.
+/// `1 / (1 − p)`. A no-op when `rng` is `None` (evaluation) or `p = 0`. On the CPU one fused
+/// op whose mask is hashed from a seed drawn from `rng` ([`crate::fused::dropout`]).
 pub fn dropout(x: &Tensor, p: f32, rng: Option<&mut StdRng>) -> Result<Tensor> {
     let Some(rng) = rng else {
         return Ok(x.clone());
     };
     if p <= 0.0 {
         return Ok(x.clone());
+    }
+    if x.device().is_cpu() && x.dtype() == DType::F32 {
+        return crate::fused::dropout(x, p, rng.random());
     }
     let keep = 1.0 / (1.0 - p);
     let mask: Vec<f32> = (0..x.elem_count())
@@ -250,6 +282,22 @@ pub fn dropout(x: &Tensor, p: f32, rng: Option<&mut StdRng>) -> Result<Tensor> {
 /// Softmax over the last axis as a composition with a backward pass.
 pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
     Ok(candle_nn::ops::softmax(x, D::Minus1)?)
+}
+
+/// `softmax(logits + bias)` over the last axis, `logits: [A, R, C]`, `bias: [R, C]` shared
+/// by the leading axis (an additive attention mask, no gradient): one fused op on the CPU
+/// ([`crate::fused::softmax_with_bias`]), a composition elsewhere.
+pub fn softmax_with_bias(logits: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    if logits.device().is_cpu() && logits.dtype() == DType::F32 {
+        return crate::fused::softmax_with_bias(logits, bias);
+    }
+    let (a, r, c) = logits.dims3()?;
+    softmax_last(
+        &logits
+            .reshape((a, r * c))?
+            .broadcast_add(&bias.reshape((1, r * c))?)?
+            .reshape((a, r, c))?,
+    )
 }
 
 /// The device every model uses: CUDA device 0 with the `cuda` feature when one is present,

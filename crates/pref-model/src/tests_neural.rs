@@ -365,6 +365,34 @@ fn transformer_recovers_a_planted_reward() {
 }
 
 #[test]
+fn transformer_learns_from_weighted_labels() {
+    // OPRIDE's queries compare Σ_h w_h r(s_h, a_h) with random signed weights. The model's
+    // score for a weighted segment must weight each step's reward, not the attention output
+    // at that step: attention mixes steps, so weighting after the mix smooths the weights
+    // away (near-uniform attention turns every w_h into mean(w) ≈ 0) and the labels look like
+    // noise to the model. Measured here: weighting after the mix 0.72 held-out accuracy and
+    // a per-step correlation of −0.54; weighting the rewards 0.80 and 0.81 (the plain head,
+    // whose score is exactly the teacher's Σ w r form, 0.85 and 0.90).
+    let ds = planted_with(4, 60, 10, 41, nonlinear);
+    let all = labels_with(&ds, 500, 10, 42, true, false);
+    let (train, test) = split(&all, 400);
+    let mut model = crate::TransformerRewardModel::new(pt(1, 500, 43), 4, 1).unwrap();
+    let report = model.fit(&ds, &train).unwrap();
+    let (_, test_acc) = model.evaluate(&ds, &test).unwrap();
+    let r = model.step_rewards(&all_steps(&ds)).unwrap();
+    let corr = correlation(&r, ds.columns().rewards.as_ref().unwrap());
+    eprintln!(
+        "transformer, weighted labels: train acc {:.3}, held-out acc {test_acc:.3}, per-step reward correlation {corr:.3}",
+        report.accuracy
+    );
+    assert!(
+        test_acc >= 0.78,
+        "held-out accuracy on weighted pairs {test_acc}"
+    );
+    assert!(corr > 0.7, "per-step reward correlation {corr}");
+}
+
+#[test]
 fn transformer_parameters_all_get_gradients_and_members_batch_exactly() {
     let ds = planted_with(3, 6, 5, 34, nonlinear);
     let set = labels_with(&ds, 6, 5, 35, true, false);

@@ -3,9 +3,12 @@
 //! as `2T` tokens, an input layer norm, GPT-2 pre-LN blocks with a causal mask, a final layer
 //! norm; the hidden state at the second token of each step feeds the preference-attention
 //! layer (one non-causal head, query/key width `pref_attn_dim`, value width 1) whose value is
-//! the per-step reward `r_h` and whose attention output `z_h` is averaged into the segment
-//! score (with weights: the mean of `w_h z_h`). With `use_weighted_sum = false` a 2-layer head
-//! maps the hidden state to `r_h` and the score is the mean of `w_h r_h`.
+//! the per-step reward `r_h` and whose attention output `z_h = Σ_j a_hj w_j r_j` is averaged
+//! into the segment score. The weights `w_j` (OPRIDE's random temporal weights; 1 for plain
+//! segments, which gives the official score) multiply each step's reward *before* the
+//! attention mixes steps, so the score is `Σ_j ā_j w_j r_j` — weighting `z_h` after the mix
+//! would smooth the weights away. With `use_weighted_sum = false` a 2-layer head maps the
+//! hidden state to `r_h` and the score is the mean of `w_h r_h`.
 //!
 //! Two details follow the official code rather than textbook attention: the preference
 //! attention's logits are divided by √(value width) = 1 (not √(key width)), and padded keys
@@ -16,9 +19,11 @@ use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::neural::{masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel};
+use crate::neural::{
+    masked_mean, masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel,
+};
 use crate::nn::{
-    dropout, gelu, softmax_last, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params,
+    dropout, gelu, softmax_with_bias, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params,
 };
 
 /// Order of the two tokens of each step.
@@ -273,14 +278,10 @@ impl MemberNet for TransformerNet {
                     .reshape((m * heads * b, tt, dh))?)
             };
             let (q, k, v) = (split(0)?, split(1)?, split(2)?);
-            let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?
-                .reshape((m * heads, b * tt * tt))?
-                .broadcast_add(&bias)?;
-            let att = dropout(
-                &softmax_last(&logits.reshape((m * heads * b, tt, tt))?)?,
-                p,
-                rng.as_deref_mut(),
-            )?;
+            let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
+            let att = softmax_with_bias(&logits.reshape((m * heads, b * tt, tt))?, &bias)?
+                .reshape((m * heads * b, tt, tt))?;
+            let att = dropout(&att, p, rng.as_deref_mut())?;
             let ctx = att
                 .matmul(&v)?
                 .reshape((m, heads, b, tt, dh))?
@@ -298,7 +299,7 @@ impl MemberNet for TransformerNet {
             .reshape((m, b, t, 2, e))?
             .narrow(3, 1, 1)?
             .reshape((m, n, e))?;
-        let (rewards, read_out) = match &self.head {
+        let (rewards, scores) = match &self.head {
             Head::Attention(proj) => {
                 let d = c.pref_attn_dim;
                 let qkv = proj.forward(&hidden)?;
@@ -316,31 +317,36 @@ impl MemberNet for TransformerNet {
                         key_bias.extend_from_slice(&row);
                     }
                 }
-                let key_bias = Tensor::from_vec(key_bias, (1, b * t * t), dev)?;
-                let logits = q
-                    .contiguous()?
-                    .matmul(&k.contiguous()?.t()?)?
-                    .reshape((m, b * t * t))?
-                    .broadcast_add(&key_bias)?
-                    .reshape((m, b, t, t))?;
-                let att = softmax_last(&logits)?.reshape((m * b, t, t))?;
-                let z = att.matmul(&v.contiguous()?)?.reshape((m, b, t))?;
-                (v.reshape((m, b, t))?, z)
+                let key_bias = Tensor::from_vec(key_bias, (b * t, t), dev)?;
+                let logits =
+                    q.contiguous()?
+                        .matmul(&k.contiguous()?.t()?)?
+                        .reshape((m, b * t, t))?;
+                let att = softmax_with_bias(&logits, &key_bias)?.reshape((m * b, t, t))?;
+                let rewards = v.reshape((m, b, t))?;
+                // Weights act on each step's reward before the attention mixes steps:
+                // z_h = Σ_j a_hj w_j r_j, so the score is Σ_j ā_j w_j r_j (ā_j the mean
+                // attention step j receives). With w = 1 this is the official PT score.
+                let weighted = rewards
+                    .broadcast_mul(&batch.weights)?
+                    .reshape((m * b, t, 1))?;
+                let z = att.matmul(&weighted)?.reshape((m, b, t))?;
+                (rewards, masked_mean(&z.broadcast_mul(&batch.mask)?, batch)?)
             }
             Head::Mlp(h1, h2) => {
                 let r = h2
                     .forward(&h1.forward(&hidden)?.relu()?)?
                     .reshape((m, b, t))?;
-                (r.clone(), r)
+                let scores = masked_weighted_mean(&r.broadcast_mul(&batch.mask)?, batch)?;
+                (r, scores)
             }
         };
         let rewards = rewards.broadcast_mul(&batch.mask)?;
-        let scores = masked_weighted_mean(&read_out.broadcast_mul(&batch.mask)?, batch)?;
         Ok(NetOutput { rewards, scores })
     }
 }
 
-/// Additive attention bias `[1, B·2T·2T]`: causal over tokens, padded keys masked.
+/// Additive attention bias `[B·2T, 2T]`: causal over tokens, padded keys masked.
 fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result<Tensor> {
     let tt = 2 * t;
     let mut bias = vec![0.0f32; b * tt * tt];
@@ -354,5 +360,5 @@ fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result
             }
         }
     }
-    Ok(Tensor::from_vec(bias, (1, b * tt * tt), dev)?)
+    Ok(Tensor::from_vec(bias, (b * tt, tt), dev)?)
 }

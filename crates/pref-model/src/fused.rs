@@ -1,0 +1,993 @@
+//! Fused CPU ops with a backward pass, on the shared kernels of `nn-kernels`.
+//!
+//! candle's autograd runs every elementwise op as a fresh allocation and every broadcast
+//! through a general strided loop; at the reward models' sizes that costs more than the
+//! matrix products. The ops here do a whole sub-network (or a whole normalisation) in one
+//! forward and one backward kernel and keep their buffers between steps:
+//!
+//! - [`stacked_mlp`]: `M` ReLU MLPs, forward and backward by `nn_kernels::StackedMlp`, the
+//!   same kernels IQL trains on, with workspaces recycled across steps;
+//! - [`layer_norm`]: `M` stacked layer norms over the last axis, gain and bias included;
+//! - [`linear`]: `M` stacked affine layers, the bias folded into the product;
+//! - [`dropout`]: inverted dropout with a hashed mask regenerated in the backward pass;
+//! - [`softmax_with_bias`]: softmax over the last axis of `logits + bias` with a bias shared
+//!   by the leading axis (attention masks).
+//!
+//! Each is checked against the composed candle ops and against finite differences in the
+//! tests below. On other devices the callers use the compositions.
+
+use std::sync::{Arc, Mutex};
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
+use nn_kernels::{MlpShape, MlpWorkspace, StackedMlp, Transpose};
+
+use crate::error::Result;
+
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        (CpuStorage::F32(_), None) => candle_core::bail!("{op}: input must be contiguous"),
+        _ => candle_core::bail!("{op}: only f32 is supported"),
+    }
+}
+
+/// Workspaces of one network shape, reused by successive calls (one per batch size seen
+/// recently; a handful at most).
+#[derive(Debug, Default)]
+pub struct WorkspacePool {
+    free: Mutex<Vec<MlpWorkspace>>,
+}
+
+impl WorkspacePool {
+    const KEEP: usize = 4;
+
+    fn take(&self, net: &StackedMlp, rows: usize) -> MlpWorkspace {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        match free.iter().position(|w| w.batch() == rows) {
+            Some(i) => free.swap_remove(i),
+            None => MlpWorkspace::new(net, rows),
+        }
+    }
+
+    fn give(&self, ws: MlpWorkspace) {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        if free.len() >= Self::KEEP {
+            free.remove(0);
+        }
+        free.push(ws);
+    }
+}
+
+/// What one forward call keeps for its backward: the activations.
+struct MlpCall {
+    shape: MlpShape,
+    members: usize,
+    threads: usize,
+    pool: Arc<WorkspacePool>,
+    saved: Arc<Mutex<Option<MlpWorkspace>>>,
+}
+
+impl MlpCall {
+    fn net(&self, params: &[f32], input_group: usize) -> candle_core::Result<StackedMlp> {
+        StackedMlp::from_params(
+            self.shape.clone(),
+            self.members,
+            input_group,
+            params.to_vec(),
+        )
+        .map_err(|e| candle_core::Error::Msg(format!("stacked MLP: {e}")))
+    }
+
+    /// Members sharing one input block: all of them for `[1, N, in]`, one for `[M, N, in]`.
+    fn input_group(&self, x: &Layout) -> candle_core::Result<usize> {
+        match x.dims() {
+            [1, _, i] if *i == self.shape.input => Ok(self.members),
+            [g, _, i] if *g == self.members && *i == self.shape.input => Ok(1),
+            d => candle_core::bail!(
+                "stacked MLP: input must be [1 or {}, N, {}], found {d:?}",
+                self.members,
+                self.shape.input
+            ),
+        }
+    }
+}
+
+impl Drop for MlpCall {
+    fn drop(&mut self) {
+        let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some(ws) = saved {
+            self.pool.give(ws);
+        }
+    }
+}
+
+impl CustomOp2 for MlpCall {
+    fn name(&self) -> &'static str {
+        "pbrl-stacked-mlp"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ps: &CpuStorage,
+        pl: &Layout,
+        xs: &CpuStorage,
+        xl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let group = self.input_group(xl)?;
+        let net = self.net(f32_slice(ps, pl, self.name())?, group)?;
+        let rows = xl.dims()[1];
+        let mut ws = self.pool.take(&net, rows);
+        net.forward_threads(f32_slice(xs, xl, self.name())?, &mut ws, self.threads);
+        let out = ws.output(&net).to_vec();
+        let previous = self
+            .saved
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .replace(ws);
+        if let Some(old) = previous {
+            self.pool.give(old);
+        }
+        let shape = Shape::from((self.members, rows, self.shape.output));
+        Ok((CpuStorage::F32(out), shape))
+    }
+
+    fn bwd(
+        &self,
+        params: &Tensor,
+        x: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let op = MlpGrad {
+            shape: self.shape.clone(),
+            members: self.members,
+            threads: self.threads,
+            saved: self.saved.clone(),
+        };
+        let g = params.apply_op3_no_bwd(x, &grad.contiguous()?, &op)?;
+        Ok((Some(g), None))
+    }
+}
+
+/// The parameter gradient of an [`MlpCall`], from the activations it saved.
+struct MlpGrad {
+    shape: MlpShape,
+    members: usize,
+    threads: usize,
+    saved: Arc<Mutex<Option<MlpWorkspace>>>,
+}
+
+impl CustomOp3 for MlpGrad {
+    fn name(&self) -> &'static str {
+        "pbrl-stacked-mlp-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ps: &CpuStorage,
+        pl: &Layout,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let call = MlpCall {
+            shape: self.shape.clone(),
+            members: self.members,
+            threads: self.threads,
+            pool: Arc::default(),
+            saved: Arc::default(),
+        };
+        let net = call.net(f32_slice(ps, pl, self.name())?, call.input_group(xl)?)?;
+        let mut saved = self.saved.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(ws) = saved.as_mut() else {
+            candle_core::bail!("stacked MLP: backward without a forward pass");
+        };
+        let mut grads = vec![0.0; net.params().len()];
+        net.backward_threads(
+            f32_slice(xs, xl, self.name())?,
+            ws,
+            f32_slice(gs, gl, self.name())?,
+            &mut grads,
+            self.threads,
+        );
+        Ok((CpuStorage::F32(grads), pl.shape().clone()))
+    }
+}
+
+/// `M` ReLU MLPs of `shape` (linear output) applied to `x: [1 or M, N, in]` (shared or
+/// per-member inputs), parameters `params: [M, P]` in `StackedMlp`'s layout (per member, per
+/// layer: weight `[in, out]` row-major, then bias). Returns `[M, N, out]`; the backward pass
+/// gives the parameters' gradient (inputs get none: they are data). Buffers come from
+/// `pool` and return to it when the graph is dropped. CPU, f32.
+pub fn stacked_mlp(
+    params: &Tensor,
+    x: &Tensor,
+    shape: &MlpShape,
+    pool: &Arc<WorkspacePool>,
+    threads: usize,
+) -> Result<Tensor> {
+    let members = params.dim(0)?;
+    let call = MlpCall {
+        shape: shape.clone(),
+        members,
+        threads: threads.max(1),
+        pool: pool.clone(),
+        saved: Arc::default(),
+    };
+    Ok(params.contiguous()?.apply_op2(&x.contiguous()?, call)?)
+}
+
+/// `M` stacked layer norms: `x: [M, N, D]`, `gain`, `bias: [M, 1, D]`.
+struct LayerNormOp {
+    eps: f32,
+}
+
+/// Dimensions `(M, N, D)` of `x` and a check that `gain`/`bias` are `[M, 1, D]`.
+fn ln_dims(x: &Layout, g: &Layout, b: &Layout) -> candle_core::Result<(usize, usize, usize)> {
+    let [m, n, d] = *x.dims() else {
+        candle_core::bail!("layer norm: x must be [M, N, D], found {:?}", x.dims())
+    };
+    for (what, l) in [("gain", g), ("bias", b)] {
+        if l.dims() != [m, 1, d] {
+            candle_core::bail!(
+                "layer norm: {what} must be [{m}, 1, {d}], found {:?}",
+                l.dims()
+            );
+        }
+    }
+    Ok((m, n, d))
+}
+
+/// Row statistics `(mean, 1/σ)` of `row`.
+#[inline]
+fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
+    let d = row.len() as f32;
+    let mean = row.iter().sum::<f32>() / d;
+    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "pbrl-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, n, d) = ln_dims(xl, gl, bl)?;
+        let x = f32_slice(xs, xl, self.name())?;
+        let (gain, bias) = (
+            f32_slice(gs, gl, self.name())?,
+            f32_slice(bs, bl, self.name())?,
+        );
+        let mut y = vec![0.0f32; x.len()];
+        for k in 0..m {
+            let (g, b) = (&gain[k * d..(k + 1) * d], &bias[k * d..(k + 1) * d]);
+            let block = k * n * d..(k + 1) * n * d;
+            for (xr, yr) in x[block.clone()]
+                .chunks_exact(d)
+                .zip(y[block].chunks_exact_mut(d))
+            {
+                let (mean, inv) = row_stats(xr, self.eps);
+                for i in 0..d {
+                    yr[i] = (xr[i] - mean) * inv * g[i] + b[i];
+                }
+            }
+        }
+        Ok((CpuStorage::F32(y), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gain: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let all =
+            x.apply_op3_no_bwd(gain, &grad.contiguous()?, &LayerNormGrad { eps: self.eps })?;
+        let n = x.dim(1)?;
+        let dx = all.narrow(1, 0, n)?;
+        let dg = all.narrow(1, n, 1)?;
+        let db = all.narrow(1, n + 1, 1)?;
+        Ok((Some(dx), Some(dg), Some(db)))
+    }
+}
+
+/// The three gradients of [`LayerNormOp`] stacked as `[M, N + 2, D]`: rows `0..N` are
+/// `∂x`, row `N` is `∂gain`, row `N + 1` is `∂bias`.
+struct LayerNormGrad {
+    eps: f32,
+}
+
+impl CustomOp3 for LayerNormGrad {
+    fn name(&self) -> &'static str {
+        "pbrl-layer-norm-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ds: &CpuStorage,
+        dl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, n, d) = ln_dims(xl, gl, gl)?;
+        if dl.dims() != xl.dims() {
+            candle_core::bail!("layer norm grad: gradient shape {:?}", dl.dims());
+        }
+        let x = f32_slice(xs, xl, self.name())?;
+        let gain = f32_slice(gs, gl, self.name())?;
+        let dy = f32_slice(ds, dl, self.name())?;
+        let mut out = vec![0.0f32; m * (n + 2) * d];
+        let mut xhat = vec![0.0f32; d];
+        let mut dxhat = vec![0.0f32; d];
+        for k in 0..m {
+            let g = &gain[k * d..(k + 1) * d];
+            let (rows, params) = out[k * (n + 2) * d..(k + 1) * (n + 2) * d].split_at_mut(n * d);
+            let (dg, db) = params.split_at_mut(d);
+            for r in 0..n {
+                let at = (k * n + r) * d;
+                let (xr, dyr) = (&x[at..at + d], &dy[at..at + d]);
+                let (mean, inv) = row_stats(xr, self.eps);
+                let (mut s1, mut s2) = (0.0f32, 0.0f32);
+                for i in 0..d {
+                    xhat[i] = (xr[i] - mean) * inv;
+                    dxhat[i] = dyr[i] * g[i];
+                    s1 += dxhat[i];
+                    s2 += dxhat[i] * xhat[i];
+                    dg[i] += dyr[i] * xhat[i];
+                    db[i] += dyr[i];
+                }
+                let (s1, s2) = (s1 / d as f32, s2 / d as f32);
+                let dx = &mut rows[r * d..(r + 1) * d];
+                for i in 0..d {
+                    dx[i] = inv * (dxhat[i] - s1 - xhat[i] * s2);
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((m, n + 2, d))))
+    }
+}
+
+/// `M` stacked layer norms over the last axis of `x: [M, N, D]` with `gain`, `bias`:
+/// `[M, 1, D]`, as one op with a fused backward (CPU, f32).
+pub fn layer_norm(x: &Tensor, gain: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    Ok(x.contiguous()?.apply_op3(
+        &gain.contiguous()?,
+        &bias.contiguous()?,
+        LayerNormOp { eps: eps as f32 },
+    )?)
+}
+
+/// Softmax over the last axis of `logits + bias`, `logits: [A, R, C]`, `bias: [R, C]` shared
+/// by every `a` (an attention mask); the bias gets no gradient.
+struct SoftmaxBias;
+
+fn softmax_dims(x: &Layout, b: &Layout) -> candle_core::Result<(usize, usize, usize)> {
+    let [a, r, c] = *x.dims() else {
+        candle_core::bail!("softmax: logits must be [A, R, C], found {:?}", x.dims())
+    };
+    if b.dims() != [r, c] {
+        candle_core::bail!("softmax: bias must be [{r}, {c}], found {:?}", b.dims());
+    }
+    Ok((a, r, c))
+}
+
+impl CustomOp2 for SoftmaxBias {
+    fn name(&self) -> &'static str {
+        "pbrl-softmax-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (_, r, c) = softmax_dims(xl, bl)?;
+        let x = f32_slice(xs, xl, self.name())?;
+        let bias = f32_slice(bs, bl, self.name())?;
+        let mut y = vec![0.0f32; x.len()];
+        for (xa, ya) in x.chunks_exact(r * c).zip(y.chunks_exact_mut(r * c)) {
+            for ((xr, br), yr) in xa
+                .chunks_exact(c)
+                .zip(bias.chunks_exact(c))
+                .zip(ya.chunks_exact_mut(c))
+            {
+                let mut max = f32::NEG_INFINITY;
+                for i in 0..c {
+                    yr[i] = xr[i] + br[i];
+                    max = max.max(yr[i]);
+                }
+                let mut sum = 0.0f32;
+                for v in yr.iter_mut() {
+                    *v = (*v - max).exp();
+                    sum += *v;
+                }
+                let inv = 1.0 / sum;
+                for v in yr.iter_mut() {
+                    *v *= inv;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(y), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((
+            Some(res.apply_op2_no_bwd(&grad.contiguous()?, &SoftmaxGrad)?),
+            None,
+        ))
+    }
+}
+
+/// `y ∘ (g − Σ g∘y)` row by row.
+struct SoftmaxGrad;
+
+impl CustomOp2 for SoftmaxGrad {
+    fn name(&self) -> &'static str {
+        "pbrl-softmax-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ys: &CpuStorage,
+        yl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let y = f32_slice(ys, yl, self.name())?;
+        let g = f32_slice(gs, gl, self.name())?;
+        let c = *yl.dims().last().unwrap_or(&1);
+        let mut out = vec![0.0f32; y.len()];
+        for ((yr, gr), or) in y
+            .chunks_exact(c)
+            .zip(g.chunks_exact(c))
+            .zip(out.chunks_exact_mut(c))
+        {
+            let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+            for i in 0..c {
+                or[i] = yr[i] * (gr[i] - dot);
+            }
+        }
+        Ok((CpuStorage::F32(out), yl.shape().clone()))
+    }
+}
+
+/// `softmax(logits + bias)` over the last axis, `logits: [A, R, C]`, `bias: [R, C]` (no
+/// gradient), one op with a fused backward (CPU, f32).
+pub fn softmax_with_bias(logits: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    Ok(logits
+        .contiguous()?
+        .apply_op2(&bias.contiguous()?, SoftmaxBias)?)
+}
+
+/// Threads for one product of `flops` multiply-adds: both of rayon's when the product is
+/// large enough to amortise the split, else one.
+fn gemm_threads(flops: usize) -> usize {
+    if flops >= 1 << 22 {
+        rayon::current_num_threads().max(1)
+    } else {
+        1
+    }
+}
+
+/// Checks `x: [M, N, in]`, `w: [M, in, out]` and returns `(M, N, in, out)`.
+fn linear_dims(x: &Layout, w: &Layout) -> candle_core::Result<(usize, usize, usize, usize)> {
+    let (&[m, n, i], &[wm, wi, o]) = (x.dims(), w.dims()) else {
+        candle_core::bail!(
+            "linear: x must be [M, N, in] and w [M, in, out], found {:?} and {:?}",
+            x.dims(),
+            w.dims()
+        )
+    };
+    if (wm, wi) != (m, i) {
+        candle_core::bail!("linear: x {:?} does not fit w {:?}", x.dims(), w.dims());
+    }
+    Ok((m, n, i, o))
+}
+
+/// `y = x·W + b` for `M` stacked layers: `x: [M, N, in]`, `W: [M, in, out]`, `b: [M, 1, out]`.
+struct LinearOp;
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        "pbrl-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, n, i, o) = linear_dims(xl, wl)?;
+        if bl.dims() != [m, 1, o] {
+            candle_core::bail!("linear: bias must be [{m}, 1, {o}], found {:?}", bl.dims());
+        }
+        let x = f32_slice(xs, xl, self.name())?;
+        let w = f32_slice(ws, wl, self.name())?;
+        let b = f32_slice(bs, bl, self.name())?;
+        let mut y = vec![0.0f32; m * n * o];
+        let threads = gemm_threads(n * i * o);
+        for k in 0..m {
+            let yk = &mut y[k * n * o..(k + 1) * n * o];
+            for row in yk.chunks_exact_mut(o) {
+                row.copy_from_slice(&b[k * o..(k + 1) * o]);
+            }
+            nn_kernels::matmul_threads(
+                yk,
+                &x[k * n * i..(k + 1) * n * i],
+                Transpose::No,
+                &w[k * i * o..(k + 1) * i * o],
+                Transpose::No,
+                n,
+                i,
+                o,
+                true,
+                threads,
+            );
+        }
+        Ok((CpuStorage::F32(y), Shape::from((m, n, o))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let dx = grad.apply_op2_no_bwd(w, &LinearGradInput)?;
+        let dwb = x.apply_op2_no_bwd(&grad, &LinearGradParams)?;
+        let i = x.dim(2)?;
+        Ok((
+            Some(dx),
+            Some(dwb.narrow(1, 0, i)?),
+            Some(dwb.narrow(1, i, 1)?),
+        ))
+    }
+}
+
+/// `∂x = ∂y·Wᵀ`.
+struct LinearGradInput;
+
+impl CustomOp2 for LinearGradInput {
+    fn name(&self) -> &'static str {
+        "pbrl-linear-grad-input"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[m, n, o], &[_, i, _]) = (gl.dims(), wl.dims()) else {
+            candle_core::bail!(
+                "linear grad: unexpected shapes {:?}, {:?}",
+                gl.dims(),
+                wl.dims()
+            )
+        };
+        let g = f32_slice(gs, gl, self.name())?;
+        let w = f32_slice(ws, wl, self.name())?;
+        let mut dx = vec![0.0f32; m * n * i];
+        let threads = gemm_threads(n * i * o);
+        for k in 0..m {
+            nn_kernels::matmul_threads(
+                &mut dx[k * n * i..(k + 1) * n * i],
+                &g[k * n * o..(k + 1) * n * o],
+                Transpose::No,
+                &w[k * i * o..(k + 1) * i * o],
+                Transpose::Yes,
+                n,
+                o,
+                i,
+                false,
+                threads,
+            );
+        }
+        Ok((CpuStorage::F32(dx), Shape::from((m, n, i))))
+    }
+}
+
+/// `∂W = xᵀ·∂y` and `∂b = Σ_rows ∂y`, stacked as `[M, in + 1, out]`.
+struct LinearGradParams;
+
+impl CustomOp2 for LinearGradParams {
+    fn name(&self) -> &'static str {
+        "pbrl-linear-grad-params"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[m, n, i], &[_, _, o]) = (xl.dims(), gl.dims()) else {
+            candle_core::bail!(
+                "linear grad: unexpected shapes {:?}, {:?}",
+                xl.dims(),
+                gl.dims()
+            )
+        };
+        let x = f32_slice(xs, xl, self.name())?;
+        let g = f32_slice(gs, gl, self.name())?;
+        let mut out = vec![0.0f32; m * (i + 1) * o];
+        let threads = gemm_threads(n * i * o);
+        for k in 0..m {
+            let (dw, db) = out[k * (i + 1) * o..(k + 1) * (i + 1) * o].split_at_mut(i * o);
+            let gk = &g[k * n * o..(k + 1) * n * o];
+            nn_kernels::matmul_threads(
+                dw,
+                &x[k * n * i..(k + 1) * n * i],
+                Transpose::Yes,
+                gk,
+                Transpose::No,
+                i,
+                n,
+                o,
+                false,
+                threads,
+            );
+            for row in gk.chunks_exact(o) {
+                for (s, &v) in db.iter_mut().zip(row) {
+                    *s += v;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((m, i + 1, o))))
+    }
+}
+
+/// `M` stacked affine layers `y = x·W + b` (`x: [M, N, in]`, `W: [M, in, out]`,
+/// `b: [M, 1, out]`) as one op whose backward computes `∂x`, `∂W` and `∂b` with two
+/// products and a row sum, on the shared gemm kernels (CPU, f32).
+pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    Ok(x.contiguous()?
+        .apply_op3(&w.contiguous()?, &b.contiguous()?, LinearOp)?)
+}
+
+/// Inverted dropout whose mask is a counter-based hash of `(seed, index)`: the forward and
+/// the backward regenerate the same mask, so none is stored or allocated.
+struct Dropout {
+    /// Drop when the 32-bit hash falls below this.
+    threshold: u32,
+    scale: f32,
+    seed: u64,
+}
+
+impl Dropout {
+    /// SplitMix64's finaliser of `seed + i·γ` (element `i` of a SplitMix64 stream).
+    #[inline]
+    fn factor(&self, i: usize) -> f32 {
+        let mut z = self
+            .seed
+            .wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        if ((z >> 32) as u32) < self.threshold {
+            0.0
+        } else {
+            self.scale
+        }
+    }
+
+    fn apply(&self, x: &[f32]) -> Vec<f32> {
+        x.iter()
+            .enumerate()
+            .map(|(i, &v)| v * self.factor(i))
+            .collect()
+    }
+}
+
+impl candle_core::CustomOp1 for Dropout {
+    fn name(&self) -> &'static str {
+        "pbrl-dropout"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        Ok((CpuStorage::F32(self.apply(x)), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let same = Dropout {
+            threshold: self.threshold,
+            scale: self.scale,
+            seed: self.seed,
+        };
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&same)?))
+    }
+}
+
+/// Inverted dropout with probability `p` (`0 < p < 1`) and a mask determined by `seed`
+/// (CPU, f32): one pass forward, one pass backward, no mask tensor.
+pub fn dropout(x: &Tensor, p: f32, seed: u64) -> Result<Tensor> {
+    let op = Dropout {
+        threshold: (f64::from(p) * 4_294_967_296.0).min(u32::MAX as f64) as u32,
+        scale: 1.0 / (1.0 - p),
+        seed,
+    };
+    Ok(x.contiguous()?.apply_op1(op)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor, Var};
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    use super::*;
+    use crate::nn::{softmax_last, BatchedLayerNorm, Params};
+
+    fn random(shape: &[usize], seed: u64) -> Tensor {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// A scalar loss `Σ f(x)·probe` with a fixed random probe, so every output entry counts.
+    fn loss(y: &Tensor, seed: u64) -> Tensor {
+        let probe = random(y.dims(), seed);
+        (y * probe).unwrap().sum_all().unwrap()
+    }
+
+    /// Central finite differences of `f` w.r.t. `var` on `count` entries, against the
+    /// autograd gradient; returns the largest relative error.
+    fn finite_difference_error(var: &Var, f: &dyn Fn() -> Tensor, count: usize, eps: f32) -> f32 {
+        let grads = f().backward().unwrap();
+        let analytic: Vec<f32> = grads
+            .get(var.as_tensor())
+            .expect("no gradient")
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let base: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let shape = var.as_tensor().dims().to_vec();
+        let mut worst = 0.0f32;
+        let step = (base.len() / count).max(1);
+        for i in (0..base.len()).step_by(step) {
+            let at = |delta: f32| {
+                let mut v = base.clone();
+                v[i] += delta;
+                var.set(&Tensor::from_vec(v, shape.as_slice(), &Device::Cpu).unwrap())
+                    .unwrap();
+                f().to_scalar::<f32>().unwrap()
+            };
+            let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
+            let err = (numeric - analytic[i]).abs() / (1.0 + numeric.abs().max(analytic[i].abs()));
+            worst = worst.max(err);
+        }
+        var.set(&Tensor::from_vec(base, shape.as_slice(), &Device::Cpu).unwrap())
+            .unwrap();
+        worst
+    }
+
+    #[test]
+    fn layer_norm_matches_the_composition_and_finite_differences() {
+        let (m, n, d) = (2, 7, 12);
+        let mut params = Params::new();
+        let ln = BatchedLayerNorm::new(&mut params, "ln", m, d, &Device::Cpu).unwrap();
+        // Move gain and bias off their initial values so their gradients are generic.
+        for (i, (_, v)) in params.named().iter().enumerate() {
+            let t = (v.as_tensor() + random(v.as_tensor().dims(), 10 + i as u64)).unwrap();
+            v.set(&t).unwrap();
+        }
+        let x = Var::from_tensor(&(random(&[m, n, d], 1) * 3.0).unwrap()).unwrap();
+        let fused = ln.forward(x.as_tensor()).unwrap();
+        let composed = ln.forward_composed(x.as_tensor()).unwrap();
+        assert!(max_abs_diff(&fused, &composed) < 1e-5);
+        let g_f = loss(&fused, 2).backward().unwrap();
+        let g_c = loss(&composed, 2).backward().unwrap();
+        let mut vars = vec![x.clone()];
+        vars.extend(params.vars());
+        for v in &vars {
+            let d = max_abs_diff(
+                g_f.get(v.as_tensor()).unwrap(),
+                g_c.get(v.as_tensor()).unwrap(),
+            );
+            assert!(d < 1e-4, "gradient differs from the composition by {d}");
+            let err = finite_difference_error(
+                v,
+                &|| loss(&ln.forward(x.as_tensor()).unwrap(), 2),
+                40,
+                1e-2,
+            );
+            assert!(err < 2e-2, "finite-difference error {err}");
+        }
+    }
+
+    #[test]
+    fn linear_matches_the_composition_and_finite_differences() {
+        let (m, n, i, o) = (2, 6, 5, 4);
+        let mut params = Params::new();
+        let mut rng = StdRng::seed_from_u64(11);
+        let lin =
+            crate::nn::BatchedLinear::new(&mut params, "lin", m, i, o, &mut rng, &Device::Cpu)
+                .unwrap();
+        let x = Var::from_tensor(&random(&[m, n, i], 12)).unwrap();
+        let fused = lin.forward(x.as_tensor()).unwrap();
+        let composed = lin.forward_composed(x.as_tensor()).unwrap();
+        assert!(max_abs_diff(&fused, &composed) < 1e-5);
+        let g_f = loss(&fused, 13).backward().unwrap();
+        let g_c = loss(&composed, 13).backward().unwrap();
+        let mut vars = vec![x.clone()];
+        vars.extend(params.vars());
+        for v in &vars {
+            let d = max_abs_diff(
+                g_f.get(v.as_tensor()).unwrap(),
+                g_c.get(v.as_tensor()).unwrap(),
+            );
+            assert!(d < 1e-5, "gradient differs from the composition by {d}");
+            let err = finite_difference_error(
+                v,
+                &|| loss(&lin.forward(x.as_tensor()).unwrap(), 13),
+                30,
+                1e-2,
+            );
+            assert!(err < 1e-2, "finite-difference error {err}");
+        }
+    }
+
+    #[test]
+    fn dropout_keeps_its_rate_and_its_mask_in_the_backward_pass() {
+        let x = Var::from_tensor(&(random(&[4, 250, 10], 20) + 2.0).unwrap()).unwrap();
+        let y = dropout(x.as_tensor(), 0.1, 77).unwrap();
+        let (xv, yv): (Vec<f32>, Vec<f32>) = (
+            x.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+            y.flatten_all().unwrap().to_vec1().unwrap(),
+        );
+        let dropped = yv.iter().filter(|&&v| v == 0.0).count() as f64 / yv.len() as f64;
+        assert!((dropped - 0.1).abs() < 0.01, "dropped fraction {dropped}");
+        for (a, b) in xv.iter().zip(&yv) {
+            assert!(*b == 0.0 || (b - a / 0.9).abs() < 1e-5);
+        }
+        // The gradient is the same mask: ∂(Σ y)/∂x = y / x elementwise.
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let gv: Vec<f32> = g
+            .get(x.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for ((a, b), d) in xv.iter().zip(&yv).zip(&gv) {
+            assert!((d - b / a).abs() < 1e-5);
+        }
+        // Another seed, another mask; the same seed, the same mask.
+        let other = dropout(x.as_tensor(), 0.1, 78).unwrap();
+        assert!(max_abs_diff(&y, &other) > 0.0);
+        let again = dropout(x.as_tensor(), 0.1, 77).unwrap();
+        assert_eq!(max_abs_diff(&y, &again), 0.0);
+    }
+
+    #[test]
+    fn softmax_with_bias_matches_the_composition_and_finite_differences() {
+        let (a, r, c) = (3, 8, 5);
+        let mut bias = random(&[r, c], 4).to_vec2::<f32>().unwrap();
+        bias[2][3] = -1e9; // a masked key
+        let bias = Tensor::new(bias, &Device::Cpu).unwrap();
+        let x = Var::from_tensor(&(random(&[a, r, c], 3) * 2.0).unwrap()).unwrap();
+        let fused = softmax_with_bias(x.as_tensor(), &bias).unwrap();
+        let composed = softmax_last(
+            &x.as_tensor()
+                .broadcast_add(&bias.unsqueeze(0).unwrap())
+                .unwrap(),
+        )
+        .unwrap();
+        assert!(max_abs_diff(&fused, &composed) < 1e-6);
+        let g_f = loss(&fused, 5).backward().unwrap();
+        let g_c = loss(&composed, 5).backward().unwrap();
+        let d = max_abs_diff(
+            g_f.get(x.as_tensor()).unwrap(),
+            g_c.get(x.as_tensor()).unwrap(),
+        );
+        assert!(d < 1e-6, "gradient differs from the composition by {d}");
+        let err = finite_difference_error(
+            &x,
+            &|| loss(&softmax_with_bias(x.as_tensor(), &bias).unwrap(), 5),
+            60,
+            1e-2,
+        );
+        assert!(err < 1e-2, "finite-difference error {err}");
+    }
+
+    #[test]
+    fn stacked_mlp_matches_the_composition_and_finite_differences() {
+        use crate::neural::MemberNet;
+        let (m, n, obs, act) = (3, 9, 4, 2);
+        let config = crate::MlpConfig {
+            hidden: vec![8, 6],
+            ..Default::default()
+        };
+        let mut params = Params::new();
+        let mut rng = StdRng::seed_from_u64(6);
+        let net = crate::MlpNet::build(&config, m, obs, act, &mut params, &mut rng, &Device::Cpu)
+            .unwrap();
+        let shape = MlpShape::new(obs + act, &config.hidden, 1);
+        let pool = Arc::new(WorkspacePool::default());
+        for (x, label) in [
+            (random(&[1, n, obs + act], 7), "shared input"),
+            (random(&[m, n, obs + act], 8), "one input per member"),
+        ] {
+            let fused =
+                |threads| stacked_mlp(&net.flat_params().unwrap(), &x, &shape, &pool, threads);
+            let composed = net.forward_composed(&x, None).unwrap();
+            let one = fused(1).unwrap();
+            assert!(max_abs_diff(&one, &composed) < 1e-5, "{label}: forward");
+            let two = fused(2).unwrap();
+            assert_eq!(
+                one.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                two.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                "{label}: thread count changed the result"
+            );
+            let g_f = loss(&one, 9).backward().unwrap();
+            let g_c = loss(&composed, 9).backward().unwrap();
+            for (name, v) in params.named() {
+                let d = max_abs_diff(
+                    g_f.get(v.as_tensor()).unwrap(),
+                    g_c.get(v.as_tensor()).unwrap(),
+                );
+                assert!(d < 1e-4, "{label}: {name} gradient differs by {d}");
+                let err = finite_difference_error(
+                    v,
+                    &|| loss(&fused(1).unwrap(), 9),
+                    20,
+                    // Small steps: a larger one straddles ReLU kinks.
+                    1e-3,
+                );
+                assert!(err < 2e-2, "{label}: {name} finite-difference error {err}");
+            }
+        }
+    }
+}
