@@ -701,6 +701,19 @@ impl Iql {
         self.data.clone()
     }
 
+    /// Every trained parameter of agent `k` by network (the target critics excluded: they
+    /// follow by Polyak averaging, not by gradient).
+    #[cfg(test)]
+    pub(crate) fn trained_parameters_for_tests(&self, k: usize) -> Vec<(&'static str, Vec<f32>)> {
+        let a = &self.agents[k];
+        vec![
+            ("twin critics", a.q.params().to_vec()),
+            ("value", a.v.params().to_vec()),
+            ("actor", a.actor.params().to_vec()),
+            ("log_std", a.log_std.clone()),
+        ]
+    }
+
     /// The configuration.
     pub fn config(&self) -> &IqlConfig {
         &self.config

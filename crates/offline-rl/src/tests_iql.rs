@@ -302,3 +302,70 @@ fn threads_and_chunked_steps_do_not_change_results() {
         );
     }
 }
+
+#[test]
+fn one_update_moves_every_trained_parameter_tensor() {
+    // Adam moves a parameter by about the learning rate whenever its gradient is nonzero, so
+    // an entry that did not move after one update got no gradient. ReLU units that are off
+    // for the whole minibatch legitimately pass none (the entries wired to them), so each
+    // weight and bias block must have moved mostly, not necessarily everywhere (measured
+    // here: 66–100% per block at width 16; a broken backward leaves a block at 0%).
+    let ds = PointNav::dataset(20, 3);
+    let (od, ad) = (ds.obs_dim(), ds.act_dim());
+    let config = IqlConfig {
+        hidden: vec![16, 16],
+        batch_size: 256,
+        // Centred inputs: on raw positions far from the origin a unit is on or off for the
+        // whole cloud, and about half start dead.
+        normalize_observations: true,
+        ..small_config()
+    };
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let mut iql = Iql::new(config.clone(), data, 1).unwrap();
+    let before = iql.trained_parameters_for_tests(0);
+    iql.step().unwrap();
+    let after = iql.trained_parameters_for_tests(0);
+    let shapes = [
+        (
+            "twin critics",
+            2,
+            nn_kernels::MlpShape::new(od + ad, &config.hidden, 1),
+        ),
+        ("value", 1, nn_kernels::MlpShape::new(od, &config.hidden, 1)),
+        (
+            "actor",
+            1,
+            nn_kernels::MlpShape::new(od, &config.hidden, ad),
+        ),
+    ];
+    for ((name, b), (_, a)) in before.iter().zip(&after) {
+        let blocks: Vec<(String, usize)> = match shapes.iter().find(|s| s.0 == *name) {
+            Some((_, members, shape)) => {
+                let widths = shape.widths();
+                let mut v = Vec::new();
+                for k in 0..*members {
+                    for (l, w) in widths.windows(2).enumerate() {
+                        v.push((format!("member {k} layer {l} weight"), w[0] * w[1]));
+                        v.push((format!("member {k} layer {l} bias"), w[1]));
+                    }
+                }
+                v
+            }
+            None => vec![(name.to_string(), b.len())],
+        };
+        assert_eq!(
+            blocks.iter().map(|x| x.1).sum::<usize>(),
+            b.len(),
+            "{name} layout"
+        );
+        let mut at = 0;
+        for (block, len) in blocks {
+            let moved = (at..at + len).filter(|&i| a[i] != b[i]).count();
+            assert!(
+                moved as f64 >= 0.6 * len as f64,
+                "{name}, {block}: only {moved} of {len} entries got a gradient"
+            );
+            at += len;
+        }
+    }
+}

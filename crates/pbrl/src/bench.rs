@@ -110,6 +110,8 @@ fn seconds_per_step<N: MemberNet>(
 /// One model family measured by the reward-model bench.
 struct Family {
     name: &'static str,
+    /// The model's name in `benches/reference/reward_step.py`.
+    torch: &'static str,
     run: fn(usize, &OfflineDataset, &PreferenceSet, usize) -> anyhow::Result<f64>,
     relabel: fn(&OfflineDataset) -> anyhow::Result<f64>,
 }
@@ -189,49 +191,143 @@ fn pt_cpu_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
 const FAMILIES: [Family; 3] = [
     Family {
         name: "MLP 3×256",
+        torch: "mlp",
         run: mlp_step,
         relabel: mlp_relabel,
     },
     Family {
         name: "PT paper (256, 1 layer, 4 heads)",
+        torch: "pt",
         run: pt_step,
         relabel: pt_relabel,
     },
     Family {
         name: "PT cpu preset (64, 1 layer, 2 heads)",
+        torch: "pt-cpu",
         run: pt_cpu_step,
         relabel: pt_cpu_relabel,
     },
 ];
 
-/// Runs the reward-model bench and returns its Markdown report.
-pub fn reward_model(steps: usize, members: usize, only: Option<&str>) -> anyhow::Result<String> {
+/// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
+/// parallelism from the pool they run in).
+fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    Ok(pool.install(f))
+}
+
+/// Runs a PyTorch reference script under `benches/reference/` with `PBRL_PYTHON` (default
+/// `python3`); its JSON line, or `None` when torch is missing or the script fails.
+fn pytorch_reference(script: &str, args: &[String]) -> Option<serde_json::Value> {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../benches/reference")
+        .join(script);
+    let out = std::process::Command::new(
+        std::env::var("PBRL_PYTHON").unwrap_or_else(|_| "python3".into()),
+    )
+    .arg(&script)
+    .args(args)
+    .output()
+    .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+/// The PyTorch reference's eager seconds per step (and compiled, when asked and it works).
+fn pytorch_reward_reference(
+    model: &str,
+    pairs: usize,
+    length: usize,
+    steps: usize,
+    compile: bool,
+) -> Option<(f64, Option<f64>)> {
+    let mut args: Vec<String> = [
+        "--model",
+        model,
+        "--pairs",
+        &pairs.to_string(),
+        "--length",
+        &length.to_string(),
+        "--steps",
+        &steps.to_string(),
+        "--threads",
+        "1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if compile {
+        args.push("--compile".into());
+    }
+    let v = pytorch_reference("reward_step.py", &args)?;
+    Some((
+        v["eager_s_per_step"].as_f64()?,
+        v["compiled_s_per_step"].as_f64(),
+    ))
+}
+
+/// Runs the reward-model bench and returns its Markdown report: for every model and size,
+/// our step on one thread and on all threads, and the PyTorch reference (one thread, eager
+/// and with `compile` torch.compile) measured in the same invocation.
+pub fn reward_model(
+    steps: usize,
+    members: usize,
+    only: Option<&str>,
+    compile: bool,
+) -> anyhow::Result<String> {
     let ds = synthetic_dataset(40, 1)?;
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
     let mut out = String::new();
     let _ = writeln!(
         out,
         "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up; \
-         {threads} CPU threads available; candle CPU backend.\n"
+         {threads} CPU threads available; candle CPU backend with pbrl's fused ops. PyTorch: \
+         benches/reference/reward_step.py, one thread, same invocation.\n"
     );
-    let _ = writeln!(out, "| model | pairs × length | s / step | steps / s |");
-    let _ = writeln!(out, "|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "| model | pairs × length | ours, 1 thread (s/step) | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled, 1 thread | PyTorch eager / ours (1 thread) |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
     let families: Vec<&Family> = FAMILIES
         .iter()
         .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
         .collect();
+    let mut torch_missing = false;
     for f in &families {
         for (pairs, length) in [(10, 50), (64, 50), (10, 100), (64, 100)] {
             let labels = synthetic_labels(&ds, pairs, length, 2)?;
-            let s = (f.run)(1, &ds, &labels, steps)?;
+            let one = on_threads(1, || (f.run)(1, &ds, &labels, steps))??;
+            let all = (f.run)(1, &ds, &labels, steps)?;
+            let torch = pytorch_reward_reference(f.torch, pairs, length, steps, compile);
+            torch_missing |= torch.is_none();
+            let cell = |v: Option<f64>| v.map_or("not run".to_string(), |v| format!("{v:.4}"));
+            let eager = torch.map(|t| t.0);
+            let compiled = torch.and_then(|t| t.1);
+            let ratio = eager.map_or("—".to_string(), |e| format!("{:.2}×", e / one));
             let _ = writeln!(
                 out,
-                "| {} | {pairs} × {length} | {s:.4} | {:.2} |",
+                "| {} | {pairs} × {length} | {one:.4} | {all:.4} | {} | {} | {ratio} |",
                 f.name,
-                1.0 / s
+                cell(eager),
+                cell(compiled),
             );
-            eprintln!("{} {pairs}×{length}: {s:.4} s/step", f.name);
+            eprintln!(
+                "{} {pairs}×{length}: ours {one:.4} s/step (1 thread), {all:.4} ({threads}); PyTorch eager {}",
+                f.name,
+                cell(eager)
+            );
         }
+    }
+    if torch_missing {
+        let _ = writeln!(
+            out,
+            "\nPyTorch reference: not run (`torch` not importable by `python3` or PBRL_PYTHON; see benches/reference/README.md)"
+        );
     }
     let _ = writeln!(
         out,
@@ -375,22 +471,13 @@ fn iql_seconds_per_step(
 
 /// The PyTorch reference's updates/s (eager, compiled) when `torch` is importable.
 fn pytorch_iql_reference(steps: usize) -> Option<(f64, Option<f64>)> {
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../benches/reference/iql_step.py");
-    let out = std::process::Command::new(
-        std::env::var("PBRL_PYTHON").unwrap_or_else(|_| "python3".into()),
-    )
-    .arg(&script)
-    .arg("--steps")
-    .arg(steps.to_string())
-    .arg("--threads")
-    .arg("1")
-    .output()
-    .ok()?;
-    if !out.status.success() {
-        return None;
-    }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    let args = [
+        "--steps".to_string(),
+        steps.to_string(),
+        "--threads".into(),
+        "1".into(),
+    ];
+    let v = pytorch_reference("iql_step.py", &args)?;
     Some((
         v["eager_updates_per_s"].as_f64()?,
         v["compiled_updates_per_s"].as_f64(),

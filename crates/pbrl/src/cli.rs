@@ -139,6 +139,9 @@ pub struct RewardModelBenchArgs {
     /// Only the models whose name contains this (e.g. `mlp`, `pt cpu`).
     #[arg(long)]
     pub only: Option<String>,
+    /// Also time the PyTorch reference under torch.compile (slow to compile).
+    #[arg(long)]
+    pub torch_compile: bool,
     /// Also write the Markdown report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -735,7 +738,8 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                 a.steps >= 1 && a.members >= 1,
                 "--steps and --members must be at least 1"
             );
-            let report = crate::bench::reward_model(a.steps, a.members, a.only.as_deref())?;
+            let report =
+                crate::bench::reward_model(a.steps, a.members, a.only.as_deref(), a.torch_compile)?;
             println!("{report}");
             if let Some(path) = &a.out {
                 std::fs::write(path, &report)
