@@ -10,6 +10,7 @@
 //! - [`layer_norm`]: `M` stacked layer norms over the last axis, gain and bias included;
 //! - [`linear`]: `M` stacked affine layers, the bias folded into the product;
 //! - [`dropout`]: inverted dropout with a hashed mask regenerated in the backward pass;
+//! - [`attention`]: multi-head self-attention over short segments with masks and dropout;
 //! - [`softmax_with_bias`]: softmax over the last axis of `logits + bias` with a bias shared
 //!   by the leading axis (attention masks).
 //!
@@ -686,6 +687,14 @@ struct Dropout {
 }
 
 impl Dropout {
+    fn new(p: f32, seed: u64) -> Self {
+        Self {
+            threshold: (f64::from(p) * 4_294_967_296.0).min(u32::MAX as f64) as u32,
+            scale: 1.0 / (1.0 - p),
+            seed,
+        }
+    }
+
     /// SplitMix64's finaliser of `seed + i·γ` (element `i` of a SplitMix64 stream).
     #[inline]
     fn factor(&self, i: usize) -> f32 {
@@ -738,12 +747,303 @@ impl candle_core::CustomOp1 for Dropout {
 /// Inverted dropout with probability `p` (`0 < p < 1`) and a mask determined by `seed`
 /// (CPU, f32): one pass forward, one pass backward, no mask tensor.
 pub fn dropout(x: &Tensor, p: f32, seed: u64) -> Result<Tensor> {
-    let op = Dropout {
-        threshold: (f64::from(p) * 4_294_967_296.0).min(u32::MAX as f64) as u32,
-        scale: 1.0 / (1.0 - p),
-        seed,
-    };
-    Ok(x.contiguous()?.apply_op1(op)?)
+    Ok(x.contiguous()?.apply_op1(Dropout::new(p, seed))?)
+}
+
+/// Multi-head self-attention over short sequences, one op: `qkv: [M, B·L, 3E]` (queries,
+/// keys, values side by side, heads `H` of width `E / H` inside each), an additive bias
+/// `[B·L, L]` (causal and padding masks), dropout `p` on the attention weights with a
+/// hashed mask, and the output `[M, B·L, E]`. The backward recomputes the attention weights
+/// from `qkv` (cheap next to the projections) instead of storing them.
+struct Attention {
+    heads: usize,
+    len: usize,
+    /// Dropout on the attention weights (`None`: off).
+    dropout: Option<Dropout>,
+}
+
+impl Attention {
+    fn dims(&self, qkv: &Layout, bias: &Layout) -> candle_core::Result<(usize, usize, usize)> {
+        let &[m, rows, e3] = qkv.dims() else {
+            candle_core::bail!(
+                "attention: qkv must be [M, B·L, 3E], found {:?}",
+                qkv.dims()
+            )
+        };
+        let (l, e) = (self.len, e3 / 3);
+        if e3 % 3 != 0 || e % self.heads != 0 || l == 0 || rows % l != 0 {
+            candle_core::bail!(
+                "attention: qkv {:?} does not split into {} heads over segments of {l}",
+                qkv.dims(),
+                self.heads
+            );
+        }
+        if bias.dims() != [rows, l] {
+            candle_core::bail!(
+                "attention: bias must be [{rows}, {l}], found {:?}",
+                bias.dims()
+            );
+        }
+        Ok((m, rows / l, e))
+    }
+
+    /// Copies head `h`'s `[L, dh]` block of part `part` (0 q, 1 k, 2 v) out of one
+    /// segment's `[L, 3E]` rows.
+    fn gather(seg: &[f32], part: usize, h: usize, dh: usize, e: usize, out: &mut [f32]) {
+        for (row, o) in seg.chunks_exact(3 * e).zip(out.chunks_exact_mut(dh)) {
+            o.copy_from_slice(&row[part * e + h * dh..part * e + (h + 1) * dh]);
+        }
+    }
+
+    /// Attention weights `P = softmax(Q Kᵀ / √dh + bias)` of one segment and head, `[L, L]`.
+    fn weights(&self, q: &[f32], k: &[f32], bias: &[f32], dh: usize, p: &mut [f32]) {
+        let l = self.len;
+        nn_kernels::matmul(p, q, Transpose::No, k, Transpose::Yes, l, dh, l, false);
+        let scale = 1.0 / (dh as f32).sqrt();
+        for (row, b) in p.chunks_exact_mut(l).zip(bias.chunks_exact(l)) {
+            let mut max = f32::NEG_INFINITY;
+            for (v, &bv) in row.iter_mut().zip(b) {
+                *v = *v * scale + bv;
+                max = max.max(*v);
+            }
+            let mut sum = 0.0;
+            for v in row.iter_mut() {
+                *v = (*v - max).exp();
+                sum += *v;
+            }
+            let inv = 1.0 / sum;
+            for v in row.iter_mut() {
+                *v *= inv;
+            }
+        }
+    }
+
+    /// Index of attention weight `(member, segment, head, i, j)` for the dropout hash.
+    fn weight_index(&self, m: usize, s: usize, h: usize, segments: usize) -> usize {
+        ((m * segments + s) * self.heads + h) * self.len * self.len
+    }
+
+    /// Applies the dropout mask of block `base` to `p` in place.
+    fn drop(&self, p: &mut [f32], base: usize) {
+        if let Some(d) = &self.dropout {
+            for (i, v) in p.iter_mut().enumerate() {
+                *v *= d.factor(base + i);
+            }
+        }
+    }
+}
+
+impl CustomOp2 for Attention {
+    fn name(&self) -> &'static str {
+        "pbrl-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        qs: &CpuStorage,
+        ql: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let (m, segments, e) = self.dims(ql, bl)?;
+        let qkv = f32_slice(qs, ql, self.name())?;
+        let bias = f32_slice(bs, bl, self.name())?;
+        let (l, dh) = (self.len, e / self.heads);
+        let mut ctx = vec![0.0f32; m * segments * l * e];
+        ctx.par_chunks_mut(l * e)
+            .enumerate()
+            .for_each(|(job, out)| {
+                let (mi, s) = (job / segments, job % segments);
+                let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
+                let b = &bias[s * l * l..(s + 1) * l * l];
+                let (mut q, mut k, mut v) =
+                    (vec![0.0; l * dh], vec![0.0; l * dh], vec![0.0; l * dh]);
+                let (mut p, mut o) = (vec![0.0; l * l], vec![0.0; l * dh]);
+                for h in 0..self.heads {
+                    Self::gather(seg, 0, h, dh, e, &mut q);
+                    Self::gather(seg, 1, h, dh, e, &mut k);
+                    Self::gather(seg, 2, h, dh, e, &mut v);
+                    self.weights(&q, &k, b, dh, &mut p);
+                    self.drop(&mut p, self.weight_index(mi, s, h, segments));
+                    nn_kernels::matmul(
+                        &mut o,
+                        &p,
+                        Transpose::No,
+                        &v,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    for (row, src) in out.chunks_exact_mut(e).zip(o.chunks_exact(dh)) {
+                        row[h * dh..(h + 1) * dh].copy_from_slice(src);
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(ctx), Shape::from((m, segments * l, e))))
+    }
+
+    fn bwd(
+        &self,
+        qkv: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let op = AttentionGrad(Attention {
+            heads: self.heads,
+            len: self.len,
+            dropout: self.dropout.as_ref().map(|d| Dropout {
+                threshold: d.threshold,
+                scale: d.scale,
+                seed: d.seed,
+            }),
+        });
+        let d = qkv.apply_op3_no_bwd(bias, &grad.contiguous()?, &op)?;
+        Ok((Some(d), None))
+    }
+}
+
+/// `∂qkv` of [`Attention`] given `∂ctx`.
+struct AttentionGrad(Attention);
+
+impl CustomOp3 for AttentionGrad {
+    fn name(&self) -> &'static str {
+        "pbrl-attention-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        qs: &CpuStorage,
+        ql: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let a = &self.0;
+        let (m, segments, e) = a.dims(ql, bl)?;
+        if gl.dims() != [m, segments * a.len, e] {
+            candle_core::bail!("attention grad: gradient shape {:?}", gl.dims());
+        }
+        let qkv = f32_slice(qs, ql, self.name())?;
+        let bias = f32_slice(bs, bl, self.name())?;
+        let g = f32_slice(gs, gl, self.name())?;
+        let (l, dh) = (a.len, e / a.heads);
+        let scale = 1.0 / (dh as f32).sqrt();
+        let mut dqkv = vec![0.0f32; qkv.len()];
+        dqkv.par_chunks_mut(l * 3 * e)
+            .enumerate()
+            .for_each(|(job, out)| {
+                let (mi, s) = (job / segments, job % segments);
+                let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
+                let gseg = &g[job * l * e..(job + 1) * l * e];
+                let b = &bias[s * l * l..(s + 1) * l * l];
+                let buf = || vec![0.0f32; l * dh];
+                let (mut q, mut k, mut v, mut go) = (buf(), buf(), buf(), buf());
+                let (mut dq, mut dk, mut dv) = (buf(), buf(), buf());
+                let (mut p, mut pd, mut dp) =
+                    (vec![0.0; l * l], vec![0.0; l * l], vec![0.0; l * l]);
+                for h in 0..a.heads {
+                    Attention::gather(seg, 0, h, dh, e, &mut q);
+                    Attention::gather(seg, 1, h, dh, e, &mut k);
+                    Attention::gather(seg, 2, h, dh, e, &mut v);
+                    for (row, o) in gseg.chunks_exact(e).zip(go.chunks_exact_mut(dh)) {
+                        o.copy_from_slice(&row[h * dh..(h + 1) * dh]);
+                    }
+                    a.weights(&q, &k, b, dh, &mut p);
+                    pd.copy_from_slice(&p);
+                    let base = a.weight_index(mi, s, h, segments);
+                    a.drop(&mut pd, base);
+                    // ∂V = Pdᵀ ∂O, ∂Pd = ∂O Vᵀ, ∂P = ∂Pd ∘ mask.
+                    nn_kernels::matmul(
+                        &mut dv,
+                        &pd,
+                        Transpose::Yes,
+                        &go,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    nn_kernels::matmul(
+                        &mut dp,
+                        &go,
+                        Transpose::No,
+                        &v,
+                        Transpose::Yes,
+                        l,
+                        dh,
+                        l,
+                        false,
+                    );
+                    a.drop(&mut dp, base);
+                    // ∂S = P ∘ (∂P − rowsum(∂P ∘ P)), times the logit scale.
+                    for (pr, dr) in p.chunks_exact(l).zip(dp.chunks_exact_mut(l)) {
+                        let dot: f32 = pr.iter().zip(dr.iter()).map(|(x, y)| x * y).sum();
+                        for (d, &pv) in dr.iter_mut().zip(pr) {
+                            *d = pv * (*d - dot) * scale;
+                        }
+                    }
+                    nn_kernels::matmul(
+                        &mut dq,
+                        &dp,
+                        Transpose::No,
+                        &k,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    nn_kernels::matmul(
+                        &mut dk,
+                        &dp,
+                        Transpose::Yes,
+                        &q,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    for (part, src) in [(0, &dq), (1, &dk), (2, &dv)] {
+                        for (row, r) in out.chunks_exact_mut(3 * e).zip(src.chunks_exact(dh)) {
+                            row[part * e + h * dh..part * e + (h + 1) * dh].copy_from_slice(r);
+                        }
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(dqkv), ql.shape().clone()))
+    }
+}
+
+/// Multi-head self-attention of segments of `len` tokens as one op with a fused backward:
+/// `qkv: [M, B·len, 3E]` → `[M, B·len, E]`, logits scaled by `1/√(E/heads)` plus `bias:
+/// [B·len, len]` (no gradient), dropout `p` on the weights with a mask hashed from `seed`
+/// (`seed = None` or `p = 0`: none). Segments run in parallel on rayon's pool (CPU, f32).
+pub fn attention(
+    qkv: &Tensor,
+    bias: &Tensor,
+    heads: usize,
+    len: usize,
+    dropout: Option<(f32, u64)>,
+) -> Result<Tensor> {
+    let dropout = dropout
+        .filter(|&(p, _)| p > 0.0)
+        .map(|(p, seed)| Dropout::new(p, seed));
+    Ok(qkv.contiguous()?.apply_op2(
+        &bias.contiguous()?,
+        Attention {
+            heads,
+            len,
+            dropout,
+        },
+    )?)
 }
 
 #[cfg(test)]
@@ -909,6 +1209,64 @@ mod tests {
         assert!(max_abs_diff(&y, &other) > 0.0);
         let again = dropout(x.as_tensor(), 0.1, 77).unwrap();
         assert_eq!(max_abs_diff(&y, &again), 0.0);
+    }
+
+    #[test]
+    fn attention_matches_the_composition_and_finite_differences() {
+        let (m, b, l, heads, e) = (2, 3, 6, 2, 8);
+        // Causal mask plus a padded last step in segment 1.
+        let mut bias = vec![0.0f32; b * l * l];
+        for s in 0..b {
+            for i in 0..l {
+                for j in 0..l {
+                    if j > i || (s == 1 && j == l - 1) {
+                        bias[(s * l + i) * l + j] = -1e9;
+                    }
+                }
+            }
+        }
+        let bias = Tensor::from_vec(bias, (b * l, l), &Device::Cpu).unwrap();
+        let qkv = Var::from_tensor(&random(&[m, b * l, 3 * e], 30)).unwrap();
+        let fused = attention(qkv.as_tensor(), &bias, heads, l, None).unwrap();
+        let composed = crate::transformer::attention_composed(
+            qkv.as_tensor(),
+            &bias,
+            (m, b, l, heads),
+            0.0,
+            None,
+        )
+        .unwrap();
+        assert!(max_abs_diff(&fused, &composed) < 1e-5);
+        let g_f = loss(&fused, 31).backward().unwrap();
+        let g_c = loss(&composed, 31).backward().unwrap();
+        let d = max_abs_diff(
+            g_f.get(qkv.as_tensor()).unwrap(),
+            g_c.get(qkv.as_tensor()).unwrap(),
+        );
+        assert!(d < 1e-5, "gradient differs from the composition by {d}");
+        // With dropout the op is still a fixed function of qkv for a given seed.
+        for drop in [None, Some((0.3, 5))] {
+            let err = finite_difference_error(
+                &qkv,
+                &|| {
+                    loss(
+                        &attention(qkv.as_tensor(), &bias, heads, l, drop).unwrap(),
+                        31,
+                    )
+                },
+                60,
+                1e-2,
+            );
+            assert!(
+                err < 1e-2,
+                "finite-difference error {err} (dropout {drop:?})"
+            );
+        }
+        let dropped = attention(qkv.as_tensor(), &bias, heads, l, Some((0.3, 5))).unwrap();
+        assert!(
+            max_abs_diff(&dropped, &fused) > 1e-3,
+            "dropout had no effect"
+        );
     }
 
     #[test]

@@ -16,6 +16,7 @@
 
 use candle_core::{Device, Tensor};
 use rand::rngs::StdRng;
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -262,32 +263,17 @@ impl MemberNet for TransformerNet {
 
         let mask: Vec<f32> = batch.mask.flatten_all()?.to_vec1()?;
         let bias = causal_padding_bias(&mask, b, t, dev)?;
-        let (heads, dh) = (c.heads, e / c.heads);
+        let heads = c.heads;
         let tt = 2 * t;
         for blk in &self.blocks {
             let h = blk.ln1.forward(&x)?;
             let qkv = blk.qkv.forward(&h)?;
-            // Heads-major layout [M, H, B, 2T, dh]: the bias [B, 2T, 2T] then broadcasts over
-            // the leading (M, H) axes, candle's fast broadcast path.
-            let split = |i: usize| -> Result<Tensor> {
-                Ok(qkv
-                    .narrow(2, i * e, e)?
-                    .reshape((m, b, tt, heads, dh))?
-                    .permute((0, 3, 1, 2, 4))?
-                    .contiguous()?
-                    .reshape((m * heads * b, tt, dh))?)
+            let ctx = if qkv.device().is_cpu() && qkv.dtype() == candle_core::DType::F32 {
+                let drop = rng.as_deref_mut().map(|r| (p, r.random::<u64>()));
+                crate::fused::attention(&qkv, &bias, heads, tt, drop)?
+            } else {
+                attention_composed(&qkv, &bias, (m, b, tt, heads), p, rng.as_deref_mut())?
             };
-            let (q, k, v) = (split(0)?, split(1)?, split(2)?);
-            let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
-            let att = softmax_with_bias(&logits.reshape((m * heads, b * tt, tt))?, &bias)?
-                .reshape((m * heads * b, tt, tt))?;
-            let att = dropout(&att, p, rng.as_deref_mut())?;
-            let ctx = att
-                .matmul(&v)?
-                .reshape((m, heads, b, tt, dh))?
-                .permute((0, 2, 3, 1, 4))?
-                .contiguous()?
-                .reshape((m, b * tt, e))?;
             x = (x + dropout(&blk.proj.forward(&ctx)?, p, rng.as_deref_mut())?)?;
             let h = blk.ln2.forward(&x)?;
             let f = blk.ff_out.forward(&gelu(&blk.ff_in.forward(&h)?)?)?;
@@ -361,4 +347,42 @@ fn causal_padding_bias(mask: &[f32], b: usize, t: usize, dev: &Device) -> Result
         }
     }
     Ok(Tensor::from_vec(bias, (b * tt, tt), dev)?)
+}
+
+/// Multi-head causal self-attention as a composition of candle ops (other devices, and the
+/// reference the fused op is tested against): `qkv: [M, B·L, 3E]`, `bias: [B·L, L]`.
+pub fn attention_composed(
+    qkv: &Tensor,
+    bias: &Tensor,
+    (m, b, tt, heads): (usize, usize, usize, usize),
+    p: f32,
+    mut rng: Option<&mut StdRng>,
+) -> Result<Tensor> {
+    let e = qkv.dim(2)? / 3;
+    let dh = e / heads;
+    // Heads-major layout [M, H, B, 2T, dh]: the bias [B, 2T, 2T] then broadcasts over
+    // the leading (M, H) axes, candle's fast broadcast path.
+    let split = |i: usize| -> Result<Tensor> {
+        Ok(qkv
+            .narrow(2, i * e, e)?
+            .reshape((m, b, tt, heads, dh))?
+            .permute((0, 3, 1, 2, 4))?
+            .contiguous()?
+            .reshape((m * heads * b, tt, dh))?)
+    };
+    let (q, k, v) = (split(0)?, split(1)?, split(2)?);
+    let logits = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
+    let att = softmax_with_bias(&logits.reshape((m * heads, b * tt, tt))?, bias)?.reshape((
+        m * heads * b,
+        tt,
+        tt,
+    ))?;
+    let att = dropout(&att, p, rng.as_deref_mut())?;
+    let ctx = att
+        .matmul(&v)?
+        .reshape((m, heads, b, tt, dh))?
+        .permute((0, 2, 3, 1, 4))?
+        .contiguous()?
+        .reshape((m, b * tt, e))?;
+    Ok(ctx)
 }
