@@ -356,7 +356,7 @@ pub fn attention_composed(
     bias: &Tensor,
     (m, b, tt, heads): (usize, usize, usize, usize),
     p: f32,
-    mut rng: Option<&mut StdRng>,
+    rng: Option<&mut StdRng>,
 ) -> Result<Tensor> {
     let e = qkv.dim(2)? / 3;
     let dh = e / heads;
@@ -377,7 +377,7 @@ pub fn attention_composed(
         tt,
         tt,
     ))?;
-    let att = dropout(&att, p, rng.as_deref_mut())?;
+    let att = dropout(&att, p, rng)?;
     let ctx = att
         .matmul(&v)?
         .reshape((m, heads, b, tt, dh))?
