@@ -78,6 +78,10 @@ pub enum Command {
         /// reward diagnostics and time per method) or `latex` (the score table).
         #[arg(long, default_value = "markdown", value_parser = ["markdown", "latex"])]
         format: String,
+        /// Also write the plot here as SVG: score against the number of queries (Fig. 4)
+        /// when the results sweep the budget, else the learning curves (Fig. 3 style).
+        #[arg(long)]
+        svg: Option<PathBuf>,
     },
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
     Chain(ChainArgs),
@@ -687,7 +691,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Report { dir, format } => {
+        Command::Report { dir, format, svg } => {
             let results = report::load_results(dir)?;
             anyhow::ensure!(
                 !results.is_empty(),
@@ -700,6 +704,21 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             } else {
                 println!("{}", report::score_table(&results, scale));
                 println!("{}", report::aggregate_table(&results));
+                if let Some(t) = report::queries_table(&results) {
+                    println!("{t}");
+                }
+            }
+            if let Some(path) = svg {
+                let plot = report::results_svg(&results).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "nothing to plot under {}: no method at two or more budgets and no \
+                         learning curve with two or more points",
+                        dir.display()
+                    )
+                })?;
+                std::fs::write(path, plot)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("plot written to {}", path.display());
             }
             Ok(())
         }

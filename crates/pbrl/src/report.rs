@@ -362,3 +362,289 @@ pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     let _ = writeln!(out, "\\bottomrule\n\\end{{tabular}}");
     out
 }
+
+/// The query budget of a learned-reward cell (`None` for IQL on the true reward).
+fn budget(r: &oprl_baselines::CellResult) -> Option<usize> {
+    match &r.spec.method.reward {
+        oprl_baselines::RewardSpec::Learned { budget, .. } => Some(*budget),
+        oprl_baselines::RewardSpec::TrueReward => None,
+    }
+}
+
+/// `<name>-q<budget>` (the names `pbrl queries` gives) → `<name>`.
+fn base_name(name: &str) -> &str {
+    match name.rsplit_once("-q") {
+        Some((base, q)) if !q.is_empty() && q.bytes().all(|b| b.is_ascii_digit()) => base,
+        _ => name,
+    }
+}
+
+/// Mean, sample standard deviation and standard error of `v`.
+fn mean_std_se(v: &[f64]) -> (f64, f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt(), var.sqrt() / n.sqrt())
+}
+
+/// Scores grouped by task, then method (base name), then budget, in first-seen order.
+type ByBudget = Vec<(String, Vec<(String, Vec<(usize, Vec<f64>)>)>)>;
+
+fn scores_by_budget(results: &[oprl_baselines::CellResult]) -> ByBudget {
+    let mut out: ByBudget = Vec::new();
+    for r in results {
+        let Some(q) = budget(r) else { continue };
+        let task = r.spec.task.name();
+        let method = base_name(&r.spec.method.name).to_string();
+        let t = match out.iter().position(|(n, _)| *n == task) {
+            Some(i) => i,
+            None => {
+                out.push((task.clone(), Vec::new()));
+                out.len() - 1
+            }
+        };
+        let methods = &mut out[t].1;
+        let m = match methods.iter().position(|(n, _)| *n == method) {
+            Some(i) => i,
+            None => {
+                methods.push((method, Vec::new()));
+                methods.len() - 1
+            }
+        };
+        let budgets = &mut methods[m].1;
+        match budgets.iter_mut().find(|(b, _)| *b == q) {
+            Some((_, v)) => v.push(r.score),
+            None => budgets.push((q, vec![r.score])),
+        }
+    }
+    for (_, methods) in &mut out {
+        for (_, budgets) in methods.iter_mut() {
+            budgets.sort_by_key(|(b, _)| *b);
+        }
+    }
+    out
+}
+
+/// Whether `results` sweep the query budget (some method ran at two or more budgets).
+fn sweeps_budgets(by: &ByBudget) -> bool {
+    by.iter()
+        .any(|(_, methods)| methods.iter().any(|(_, b)| b.len() > 1))
+}
+
+/// Fig. 4's table — score against the number of queries, one table per task, mean ± std over
+/// seeds — when the results sweep the budget (`pbrl queries`); `None` otherwise.
+pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let by = scores_by_budget(results);
+    if !sweeps_budgets(&by) {
+        return None;
+    }
+    let mut out =
+        String::from("Score against the number of queries (Fig. 4), mean ± std over seeds\n");
+    for (task, methods) in &by {
+        let mut budgets: Vec<usize> = methods
+            .iter()
+            .flat_map(|(_, b)| b.iter().map(|x| x.0))
+            .collect();
+        budgets.sort_unstable();
+        budgets.dedup();
+        let _ = write!(out, "\n{task}\n\n| method |");
+        for q in &budgets {
+            let _ = write!(out, " {q} queries |");
+        }
+        let _ = write!(out, "\n|---|");
+        for _ in &budgets {
+            out.push_str("---|");
+        }
+        out.push('\n');
+        for (method, b) in methods {
+            let _ = write!(out, "| {method} |");
+            for q in &budgets {
+                match b.iter().find(|x| x.0 == *q) {
+                    Some((_, v)) => {
+                        let (m, s, _) = mean_std_se(v);
+                        let _ = write!(out, " {m:.1} ± {s:.1} |");
+                    }
+                    None => out.push_str(" – |"),
+                }
+            }
+            out.push('\n');
+        }
+    }
+    Some(out)
+}
+
+/// Cells grouped by task, then method, in first-seen order.
+type CellsByTask<'a> = Vec<(String, Vec<(String, Vec<&'a oprl_baselines::CellResult>)>)>;
+
+/// The plot of a results directory as SVG: Fig. 4 (score against the number of queries, one
+/// panel per task, mean ± standard error over seeds) when the results sweep the budget, else
+/// Fig. 3-style learning curves (score along IQL training, one panel per task, mean ±
+/// standard error over seeds). `None` when neither has two points to draw.
+pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let by = scores_by_budget(results);
+    if sweeps_budgets(&by) {
+        let charts: Vec<Chart> = by
+            .iter()
+            .map(|(task, methods)| Chart {
+                title: task.clone(),
+                x_label: "number of queries".into(),
+                y_label: "score (success rate × 100)".into(),
+                series: methods
+                    .iter()
+                    .map(|(method, b)| {
+                        let stats: Vec<(f64, f64, f64)> =
+                            b.iter().map(|(_, v)| mean_std_se(v)).collect();
+                        Series {
+                            label: method.clone(),
+                            points: b
+                                .iter()
+                                .zip(&stats)
+                                .map(|((q, _), s)| (*q as f64, s.0))
+                                .collect(),
+                            band: Some(stats.iter().map(|s| s.2).collect()),
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        return Some(render_svg(
+            "Score against the number of queries",
+            &charts,
+            2,
+        ));
+    }
+    // Learning curves: cells of one method and task share the evaluation schedule.
+    let mut tasks: CellsByTask<'_> = Vec::new();
+    for r in results.iter().filter(|r| r.curve.len() > 1) {
+        let task = r.spec.task.name();
+        let t = match tasks.iter().position(|(n, _)| *n == task) {
+            Some(i) => i,
+            None => {
+                tasks.push((task, Vec::new()));
+                tasks.len() - 1
+            }
+        };
+        let methods = &mut tasks[t].1;
+        match methods.iter_mut().find(|(n, _)| *n == r.spec.method.name) {
+            Some((_, v)) => v.push(r),
+            None => methods.push((r.spec.method.name.clone(), vec![r])),
+        }
+    }
+    if tasks.is_empty() {
+        return None;
+    }
+    let charts: Vec<Chart> = tasks
+        .iter()
+        .map(|(task, methods)| Chart {
+            title: task.clone(),
+            x_label: "IQL steps".into(),
+            y_label: "score (success rate × 100)".into(),
+            series: methods
+                .iter()
+                .map(|(method, cells)| {
+                    let len = cells.iter().map(|c| c.curve.len()).min().unwrap_or(0);
+                    let stats: Vec<(u64, (f64, f64, f64))> = (0..len)
+                        .map(|i| {
+                            let v: Vec<f64> = cells.iter().map(|c| c.curve[i].score).collect();
+                            (cells[0].curve[i].step, mean_std_se(&v))
+                        })
+                        .collect();
+                    Series {
+                        label: method.clone(),
+                        points: stats.iter().map(|(s, m)| (*s as f64, m.0)).collect(),
+                        band: Some(stats.iter().map(|(_, m)| m.2).collect()),
+                    }
+                })
+                .collect(),
+        })
+        .collect();
+    Some(render_svg("Score along IQL training", &charts, 2))
+}
+
+#[cfg(test)]
+mod tests {
+    use oprl_baselines::{CellResult, CellSpec, CurvePoint, MethodConfig, Scale, Task, Timings};
+
+    use super::*;
+
+    fn cell(
+        method: &str,
+        budget: Option<usize>,
+        seed: u64,
+        score: f64,
+        curve: &[f64],
+    ) -> CellResult {
+        let base = MethodConfig::resolve(method).unwrap();
+        let method = match budget {
+            Some(b) => base.with_budget(b).unwrap(),
+            None => base,
+        };
+        CellResult {
+            spec: CellSpec {
+                method,
+                task: Task::parse("maze-umaze").unwrap(),
+                seed,
+                scale: Scale::Cpu,
+            },
+            score,
+            mean_return: 0.0,
+            data_success_rate: 0.5,
+            reward: None,
+            curve: curve
+                .iter()
+                .enumerate()
+                .map(|(i, &s)| CurvePoint {
+                    step: 100 * (i as u64 + 1),
+                    score: s,
+                })
+                .collect(),
+            timings: Timings::default(),
+        }
+    }
+
+    #[test]
+    fn a_budget_sweep_gives_the_fig4_table_and_plot() {
+        let results = vec![
+            cell("pt", Some(5), 0, 10.0, &[]),
+            cell("pt", Some(5), 1, 10.0, &[]),
+            cell("pt", Some(10), 0, 20.0, &[]),
+            cell("pt", Some(10), 1, 40.0, &[]),
+            cell("opride", Some(10), 0, 50.0, &[]),
+            cell("true-reward", None, 0, 90.0, &[]),
+        ];
+        let table = queries_table(&results).unwrap();
+        assert!(
+            table.contains("| method | 5 queries | 10 queries |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| pt | 10.0 ± 0.0 | 30.0 ± 14.1 |"),
+            "{table}"
+        );
+        assert!(table.contains("| opride | – | 50.0 ± 0.0 |"), "{table}");
+        assert!(!table.contains("true-reward"), "{table}");
+        let svg = results_svg(&results).unwrap();
+        assert!(
+            svg.contains("number of queries") && svg.contains(">pt<"),
+            "{svg}"
+        );
+    }
+
+    #[test]
+    fn without_a_budget_sweep_the_plot_is_the_learning_curves() {
+        let results = vec![
+            cell("pt", None, 0, 30.0, &[0.0, 30.0]),
+            cell("pt", None, 1, 50.0, &[10.0, 50.0]),
+        ];
+        assert!(queries_table(&results).is_none());
+        let svg = results_svg(&results).unwrap();
+        assert!(svg.contains("IQL steps"), "{svg}");
+        // Nothing to draw: single-point curves and one budget.
+        let flat = vec![cell("pt", None, 0, 30.0, &[30.0])];
+        assert!(results_svg(&flat).is_none());
+    }
+}
