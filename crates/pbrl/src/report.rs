@@ -391,6 +391,18 @@ fn mean_std_se(v: &[f64]) -> (f64, f64, f64) {
     (mean, var.sqrt(), var.sqrt() / n.sqrt())
 }
 
+/// The entry of `key` in a first-seen-order association list, added empty if missing.
+fn slot<V: Default>(list: &mut Vec<(String, V)>, key: String) -> &mut V {
+    let i = match list.iter().position(|(k, _)| *k == key) {
+        Some(i) => i,
+        None => {
+            list.push((key, V::default()));
+            list.len() - 1
+        }
+    };
+    &mut list[i].1
+}
+
 /// Scores grouped by task, then method (base name), then budget, in first-seen order.
 type ByBudget = Vec<(String, Vec<(String, Vec<(usize, Vec<f64>)>)>)>;
 
@@ -400,22 +412,8 @@ fn scores_by_budget(results: &[oprl_baselines::CellResult]) -> ByBudget {
         let Some(q) = budget(r) else { continue };
         let task = r.spec.task.name();
         let method = base_name(&r.spec.method.name).to_string();
-        let t = match out.iter().position(|(n, _)| *n == task) {
-            Some(i) => i,
-            None => {
-                out.push((task.clone(), Vec::new()));
-                out.len() - 1
-            }
-        };
-        let methods = &mut out[t].1;
-        let m = match methods.iter().position(|(n, _)| *n == method) {
-            Some(i) => i,
-            None => {
-                methods.push((method, Vec::new()));
-                methods.len() - 1
-            }
-        };
-        let budgets = &mut methods[m].1;
+        let methods = slot(&mut out, task);
+        let budgets = slot(methods, method);
         match budgets.iter_mut().find(|(b, _)| *b == q) {
             Some((_, v)) => v.push(r.score),
             None => budgets.push((q, vec![r.score])),
@@ -521,18 +519,7 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
     let mut tasks: CellsByTask<'_> = Vec::new();
     for r in results.iter().filter(|r| r.curve.len() > 1) {
         let task = r.spec.task.name();
-        let t = match tasks.iter().position(|(n, _)| *n == task) {
-            Some(i) => i,
-            None => {
-                tasks.push((task, Vec::new()));
-                tasks.len() - 1
-            }
-        };
-        let methods = &mut tasks[t].1;
-        match methods.iter_mut().find(|(n, _)| *n == r.spec.method.name) {
-            Some((_, v)) => v.push(r),
-            None => methods.push((r.spec.method.name.clone(), vec![r])),
-        }
+        slot(slot(&mut tasks, task), r.spec.method.name.clone()).push(r);
     }
     if tasks.is_empty() {
         return None;

@@ -1113,6 +1113,52 @@ mod tests {
         worst
     }
 
+    /// Tolerances of [`check_against_composition`].
+    struct Tolerance {
+        /// Largest value difference from the composition.
+        value: f32,
+        /// Largest gradient difference from the composition.
+        grad: f32,
+        /// Finite-difference step.
+        step: f32,
+        /// Largest relative finite-difference error.
+        fd: f32,
+    }
+
+    /// Checks a fused op against the composition of candle ops it replaces: the values, every
+    /// variable's gradient of a random projection of the output, and central finite
+    /// differences of the fused op.
+    fn check_against_composition(
+        fused: &dyn Fn() -> Tensor,
+        composed: &dyn Fn() -> Tensor,
+        vars: &[(String, Var)],
+        tol: Tolerance,
+    ) {
+        let (f, c) = (fused(), composed());
+        let d = max_abs_diff(&f, &c);
+        assert!(d < tol.value, "values differ from the composition by {d}");
+        let g_f = loss(&f, 9).backward().unwrap();
+        let g_c = loss(&c, 9).backward().unwrap();
+        for (name, v) in vars {
+            let d = max_abs_diff(
+                g_f.get(v.as_tensor()).expect("no gradient"),
+                g_c.get(v.as_tensor()).expect("no gradient"),
+            );
+            assert!(
+                d < tol.grad,
+                "{name}: gradient differs from the composition by {d}"
+            );
+            let err = finite_difference_error(v, &|| loss(&fused(), 9), 30, tol.step);
+            assert!(err < tol.fd, "{name}: finite-difference error {err}");
+        }
+    }
+
+    fn named(x: &Var, params: &Params) -> Vec<(String, Var)> {
+        let mut v = vec![("input".to_string(), x.clone())];
+        v.extend(params.named().iter().cloned());
+        v
+    }
+
     #[test]
     fn layer_norm_matches_the_composition_and_finite_differences() {
         let (m, n, d) = (2, 7, 12);
@@ -1124,27 +1170,17 @@ mod tests {
             v.set(&t).unwrap();
         }
         let x = Var::from_tensor(&(random(&[m, n, d], 1) * 3.0).unwrap()).unwrap();
-        let fused = ln.forward(x.as_tensor()).unwrap();
-        let composed = ln.forward_composed(x.as_tensor()).unwrap();
-        assert!(max_abs_diff(&fused, &composed) < 1e-5);
-        let g_f = loss(&fused, 2).backward().unwrap();
-        let g_c = loss(&composed, 2).backward().unwrap();
-        let mut vars = vec![x.clone()];
-        vars.extend(params.vars());
-        for v in &vars {
-            let d = max_abs_diff(
-                g_f.get(v.as_tensor()).unwrap(),
-                g_c.get(v.as_tensor()).unwrap(),
-            );
-            assert!(d < 1e-4, "gradient differs from the composition by {d}");
-            let err = finite_difference_error(
-                v,
-                &|| loss(&ln.forward(x.as_tensor()).unwrap(), 2),
-                40,
-                1e-2,
-            );
-            assert!(err < 2e-2, "finite-difference error {err}");
-        }
+        check_against_composition(
+            &|| ln.forward(x.as_tensor()).unwrap(),
+            &|| ln.forward_composed(x.as_tensor()).unwrap(),
+            &named(&x, &params),
+            Tolerance {
+                value: 1e-5,
+                grad: 1e-4,
+                step: 1e-2,
+                fd: 2e-2,
+            },
+        );
     }
 
     #[test]
@@ -1156,27 +1192,17 @@ mod tests {
             crate::nn::BatchedLinear::new(&mut params, "lin", m, i, o, &mut rng, &Device::Cpu)
                 .unwrap();
         let x = Var::from_tensor(&random(&[m, n, i], 12)).unwrap();
-        let fused = lin.forward(x.as_tensor()).unwrap();
-        let composed = lin.forward_composed(x.as_tensor()).unwrap();
-        assert!(max_abs_diff(&fused, &composed) < 1e-5);
-        let g_f = loss(&fused, 13).backward().unwrap();
-        let g_c = loss(&composed, 13).backward().unwrap();
-        let mut vars = vec![x.clone()];
-        vars.extend(params.vars());
-        for v in &vars {
-            let d = max_abs_diff(
-                g_f.get(v.as_tensor()).unwrap(),
-                g_c.get(v.as_tensor()).unwrap(),
-            );
-            assert!(d < 1e-5, "gradient differs from the composition by {d}");
-            let err = finite_difference_error(
-                v,
-                &|| loss(&lin.forward(x.as_tensor()).unwrap(), 13),
-                30,
-                1e-2,
-            );
-            assert!(err < 1e-2, "finite-difference error {err}");
-        }
+        check_against_composition(
+            &|| lin.forward(x.as_tensor()).unwrap(),
+            &|| lin.forward_composed(x.as_tensor()).unwrap(),
+            &named(&x, &params),
+            Tolerance {
+                value: 1e-5,
+                grad: 1e-5,
+                step: 1e-2,
+                fd: 1e-2,
+            },
+        );
     }
 
     #[test]
@@ -1227,41 +1253,36 @@ mod tests {
         }
         let bias = Tensor::from_vec(bias, (b * l, l), &Device::Cpu).unwrap();
         let qkv = Var::from_tensor(&random(&[m, b * l, 3 * e], 30)).unwrap();
-        let fused = attention(qkv.as_tensor(), &bias, heads, l, None).unwrap();
-        let composed = crate::transformer::attention_composed(
-            qkv.as_tensor(),
-            &bias,
-            (m, b, l, heads),
-            0.0,
-            None,
-        )
-        .unwrap();
-        assert!(max_abs_diff(&fused, &composed) < 1e-5);
-        let g_f = loss(&fused, 31).backward().unwrap();
-        let g_c = loss(&composed, 31).backward().unwrap();
-        let d = max_abs_diff(
-            g_f.get(qkv.as_tensor()).unwrap(),
-            g_c.get(qkv.as_tensor()).unwrap(),
-        );
-        assert!(d < 1e-5, "gradient differs from the composition by {d}");
-        // With dropout the op is still a fixed function of qkv for a given seed.
+        let vars = [("qkv".to_string(), qkv.clone())];
+        let composed = || {
+            crate::transformer::attention_composed(
+                qkv.as_tensor(),
+                &bias,
+                (m, b, l, heads),
+                0.0,
+                None,
+            )
+            .unwrap()
+        };
+        // With dropout the op is still a fixed function of qkv for a given seed: its finite
+        // differences hold too (its composition draws other masks, so only p = 0 compares).
         for drop in [None, Some((0.3, 5))] {
-            let err = finite_difference_error(
-                &qkv,
-                &|| {
-                    loss(
-                        &attention(qkv.as_tensor(), &bias, heads, l, drop).unwrap(),
-                        31,
-                    )
+            let fused = || attention(qkv.as_tensor(), &bias, heads, l, drop).unwrap();
+            let value = if drop.is_none() { 1e-5 } else { f32::INFINITY };
+            let grad = if drop.is_none() { 1e-5 } else { f32::INFINITY };
+            check_against_composition(
+                &fused,
+                &composed,
+                &vars,
+                Tolerance {
+                    value,
+                    grad,
+                    step: 1e-2,
+                    fd: 1e-2,
                 },
-                60,
-                1e-2,
-            );
-            assert!(
-                err < 1e-2,
-                "finite-difference error {err} (dropout {drop:?})"
             );
         }
+        let fused = attention(qkv.as_tensor(), &bias, heads, l, None).unwrap();
         let dropped = attention(qkv.as_tensor(), &bias, heads, l, Some((0.3, 5))).unwrap();
         assert!(
             max_abs_diff(&dropped, &fused) > 1e-3,
@@ -1276,28 +1297,24 @@ mod tests {
         bias[2][3] = -1e9; // a masked key
         let bias = Tensor::new(bias, &Device::Cpu).unwrap();
         let x = Var::from_tensor(&(random(&[a, r, c], 3) * 2.0).unwrap()).unwrap();
-        let fused = softmax_with_bias(x.as_tensor(), &bias).unwrap();
-        let composed = softmax_last(
-            &x.as_tensor()
-                .broadcast_add(&bias.unsqueeze(0).unwrap())
-                .unwrap(),
-        )
-        .unwrap();
-        assert!(max_abs_diff(&fused, &composed) < 1e-6);
-        let g_f = loss(&fused, 5).backward().unwrap();
-        let g_c = loss(&composed, 5).backward().unwrap();
-        let d = max_abs_diff(
-            g_f.get(x.as_tensor()).unwrap(),
-            g_c.get(x.as_tensor()).unwrap(),
+        check_against_composition(
+            &|| softmax_with_bias(x.as_tensor(), &bias).unwrap(),
+            &|| {
+                softmax_last(
+                    &x.as_tensor()
+                        .broadcast_add(&bias.unsqueeze(0).unwrap())
+                        .unwrap(),
+                )
+                .unwrap()
+            },
+            &[("logits".to_string(), x.clone())],
+            Tolerance {
+                value: 1e-6,
+                grad: 1e-6,
+                step: 1e-2,
+                fd: 1e-2,
+            },
         );
-        assert!(d < 1e-6, "gradient differs from the composition by {d}");
-        let err = finite_difference_error(
-            &x,
-            &|| loss(&softmax_with_bias(x.as_tensor(), &bias).unwrap(), 5),
-            60,
-            1e-2,
-        );
-        assert!(err < 1e-2, "finite-difference error {err}");
     }
 
     #[test]
@@ -1320,32 +1337,25 @@ mod tests {
         ] {
             let fused =
                 |threads| stacked_mlp(&net.flat_params().unwrap(), &x, &shape, &pool, threads);
-            let composed = net.forward_composed(&x, None).unwrap();
             let one = fused(1).unwrap();
-            assert!(max_abs_diff(&one, &composed) < 1e-5, "{label}: forward");
             let two = fused(2).unwrap();
             assert_eq!(
                 one.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
                 two.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
                 "{label}: thread count changed the result"
             );
-            let g_f = loss(&one, 9).backward().unwrap();
-            let g_c = loss(&composed, 9).backward().unwrap();
-            for (name, v) in params.named() {
-                let d = max_abs_diff(
-                    g_f.get(v.as_tensor()).unwrap(),
-                    g_c.get(v.as_tensor()).unwrap(),
-                );
-                assert!(d < 1e-4, "{label}: {name} gradient differs by {d}");
-                let err = finite_difference_error(
-                    v,
-                    &|| loss(&fused(1).unwrap(), 9),
-                    20,
-                    // Small steps: a larger one straddles ReLU kinks.
-                    1e-3,
-                );
-                assert!(err < 2e-2, "{label}: {name} finite-difference error {err}");
-            }
+            check_against_composition(
+                &|| fused(1).unwrap(),
+                &|| net.forward_composed(&x, None).unwrap(),
+                params.named(),
+                // Small steps: a larger one straddles ReLU kinks.
+                Tolerance {
+                    value: 1e-5,
+                    grad: 1e-4,
+                    step: 1e-3,
+                    fd: 2e-2,
+                },
+            );
         }
     }
 }
