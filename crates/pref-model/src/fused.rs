@@ -9,6 +9,8 @@
 //!   same kernels IQL trains on, with workspaces recycled across steps;
 //! - [`layer_norm`]: `M` stacked layer norms over the last axis, gain and bias included;
 //! - [`linear`]: `M` stacked affine layers, the bias folded into the product;
+//! - [`linear_gelu`]: the same with GELU fused in (a transformer's feed-forward layer);
+//! - [`residual_dropout`]: `x + dropout(y)`, a residual connection;
 //! - [`dropout`]: inverted dropout with a hashed mask regenerated in the backward pass;
 //! - [`attention`]: multi-head self-attention over short segments with masks and dropout;
 //! - [`softmax_with_bias`]: softmax over the last axis of `logits + bias` with a bias shared
@@ -677,6 +679,145 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
         .apply_op3(&w.contiguous()?, &b.contiguous()?, LinearOp)?)
 }
 
+/// `GELU(x·W + b)` for `M` stacked layers: the linear op with the activation fused in; the
+/// pre-activations are kept for the backward pass (recomputing them would cost a product).
+struct LinearGelu {
+    saved: Arc<Mutex<Option<Vec<f32>>>>,
+}
+
+impl CustomOp3 for LinearGelu {
+    fn name(&self) -> &'static str {
+        "pbrl-linear-gelu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (pre, shape) = match LinearOp.cpu_fwd(xs, xl, ws, wl, bs, bl)? {
+            (CpuStorage::F32(v), shape) => (v, shape),
+            _ => candle_core::bail!("linear gelu: only f32 is supported"),
+        };
+        let out: Vec<f32> = pre.iter().map(|&v| crate::nn::gelu_value(v)).collect();
+        *self.saved.lock().unwrap_or_else(|e| e.into_inner()) = Some(pre);
+        Ok((CpuStorage::F32(out), shape))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d_pre = grad.contiguous()?.apply_op1_no_bwd(&GeluFromSaved {
+            saved: self.saved.clone(),
+        })?;
+        let dx = d_pre.apply_op2_no_bwd(w, &LinearGradInput)?;
+        let dwb = x.apply_op2_no_bwd(&d_pre, &LinearGradParams)?;
+        let i = x.dim(2)?;
+        Ok((
+            Some(dx),
+            Some(dwb.narrow(1, 0, i)?),
+            Some(dwb.narrow(1, i, 1)?),
+        ))
+    }
+}
+
+/// `∂y · GELU'(pre)` with the pre-activations a [`LinearGelu`] saved.
+struct GeluFromSaved {
+    saved: Arc<Mutex<Option<Vec<f32>>>>,
+}
+
+impl candle_core::CustomOp1 for GeluFromSaved {
+    fn name(&self) -> &'static str {
+        "pbrl-linear-gelu-grad"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = f32_slice(s, l, self.name())?;
+        let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(pre) = saved.as_ref().filter(|p| p.len() == g.len()) else {
+            candle_core::bail!("linear gelu: backward without its forward pass");
+        };
+        let out: Vec<f32> = g
+            .iter()
+            .zip(pre)
+            .map(|(&g, &v)| g * crate::nn::gelu_derivative(v))
+            .collect();
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+}
+
+/// `GELU(x·W + b)` for `M` stacked layers as one op (the tanh approximation, as GPT-2),
+/// with the linear op's backward (CPU, f32).
+pub fn linear_gelu(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    Ok(x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &b.contiguous()?,
+        LinearGelu {
+            saved: Arc::default(),
+        },
+    )?)
+}
+
+/// `x + dropout(y)` as one op: the residual connection of a transformer block.
+struct ResidualDropout(Dropout);
+
+impl CustomOp2 for ResidualDropout {
+    fn name(&self) -> &'static str {
+        "pbrl-residual-dropout"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ys: &CpuStorage,
+        yl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        if xl.dims() != yl.dims() {
+            candle_core::bail!("residual: {:?} and {:?} differ", xl.dims(), yl.dims());
+        }
+        let x = f32_slice(xs, xl, self.name())?;
+        let y = f32_slice(ys, yl, self.name())?;
+        let out: Vec<f32> = x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .map(|(i, (&a, &b))| a + b * self.0.factor(i))
+            .collect();
+        Ok((CpuStorage::F32(out), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _y: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let same = Dropout::new_like(&self.0);
+        Ok((
+            Some(grad.clone()),
+            Some(grad.contiguous()?.apply_op1_no_bwd(&same)?),
+        ))
+    }
+}
+
+/// `x + dropout(y)` with probability `p` and the mask of [`dropout`] for `seed`, as one op
+/// (CPU, f32).
+pub fn residual_dropout(x: &Tensor, y: &Tensor, p: f32, seed: u64) -> Result<Tensor> {
+    Ok(x.contiguous()?
+        .apply_op2(&y.contiguous()?, ResidualDropout(Dropout::new(p, seed)))?)
+}
+
 /// Inverted dropout whose mask is a counter-based hash of `(seed, index)`: the forward and
 /// the backward regenerate the same mask, so none is stored or allocated.
 struct Dropout {
@@ -687,6 +828,14 @@ struct Dropout {
 }
 
 impl Dropout {
+    fn new_like(other: &Dropout) -> Self {
+        Self {
+            threshold: other.threshold,
+            scale: other.scale,
+            seed: other.seed,
+        }
+    }
+
     fn new(p: f32, seed: u64) -> Self {
         Self {
             threshold: (f64::from(p) * 4_294_967_296.0).min(u32::MAX as f64) as u32,
@@ -735,12 +884,10 @@ impl candle_core::CustomOp1 for Dropout {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
-        let same = Dropout {
-            threshold: self.threshold,
-            scale: self.scale,
-            seed: self.seed,
-        };
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&same)?))
+        Ok(Some(
+            grad.contiguous()?
+                .apply_op1_no_bwd(&Dropout::new_like(self))?,
+        ))
     }
 }
 
@@ -895,11 +1042,7 @@ impl CustomOp2 for Attention {
         let op = AttentionGrad(Attention {
             heads: self.heads,
             len: self.len,
-            dropout: self.dropout.as_ref().map(|d| Dropout {
-                threshold: d.threshold,
-                scale: d.scale,
-                seed: d.seed,
-            }),
+            dropout: self.dropout.as_ref().map(Dropout::new_like),
         });
         let d = qkv.apply_op3_no_bwd(bias, &grad.contiguous()?, &op)?;
         Ok((Some(d), None))
@@ -1199,6 +1342,45 @@ mod tests {
             Tolerance {
                 value: 1e-5,
                 grad: 1e-5,
+                step: 1e-2,
+                fd: 1e-2,
+            },
+        );
+    }
+
+    #[test]
+    fn linear_gelu_matches_the_composition_and_finite_differences() {
+        let (m, n, i, o) = (2, 6, 5, 7);
+        let mut params = Params::new();
+        let mut rng = StdRng::seed_from_u64(14);
+        let lin = crate::nn::BatchedLinear::new(&mut params, "ff", m, i, o, &mut rng, &Device::Cpu)
+            .unwrap();
+        let x = Var::from_tensor(&(random(&[m, n, i], 15) * 2.0).unwrap()).unwrap();
+        check_against_composition(
+            &|| lin.forward_gelu(x.as_tensor()).unwrap(),
+            &|| lin.forward_composed(x.as_tensor()).unwrap().gelu().unwrap(),
+            &named(&x, &params),
+            Tolerance {
+                value: 1e-5,
+                grad: 1e-4,
+                step: 1e-2,
+                fd: 1e-2,
+            },
+        );
+    }
+
+    #[test]
+    fn residual_dropout_is_x_plus_the_dropout_of_y() {
+        let x = Var::from_tensor(&random(&[2, 40, 6], 16)).unwrap();
+        let y = Var::from_tensor(&random(&[2, 40, 6], 17)).unwrap();
+        let vars = [("x".to_string(), x.clone()), ("y".to_string(), y.clone())];
+        check_against_composition(
+            &|| residual_dropout(x.as_tensor(), y.as_tensor(), 0.2, 3).unwrap(),
+            &|| (x.as_tensor() + dropout(y.as_tensor(), 0.2, 3).unwrap()).unwrap(),
+            &vars,
+            Tolerance {
+                value: 1e-6,
+                grad: 1e-6,
                 step: 1e-2,
                 fd: 1e-2,
             },

@@ -138,6 +138,14 @@ impl BatchedLinear {
         Ok(x.matmul(self.w.as_tensor())?
             .broadcast_add(self.b.as_tensor())?)
     }
+
+    /// `GELU(x·W + b)`: one fused op on the CPU ([`crate::fused::linear_gelu`]).
+    pub fn forward_gelu(&self, x: &Tensor) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 3 {
+            return crate::fused::linear_gelu(x, self.w.as_tensor(), self.b.as_tensor());
+        }
+        gelu(&self.forward_composed(x)?)
+    }
 }
 
 /// `M` stacked layer norms over the last axis (a composition with a backward pass).
@@ -279,6 +287,17 @@ pub fn dropout(x: &Tensor, p: f32, rng: Option<&mut StdRng>) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
+/// A residual connection with dropout on the branch, `x + dropout(y)` (the same mask as
+/// [`dropout`] for the same `rng` state): one fused op on the CPU while training.
+pub fn residual(x: &Tensor, y: &Tensor, p: f32, rng: Option<&mut StdRng>) -> Result<Tensor> {
+    match rng {
+        Some(rng) if p > 0.0 && x.device().is_cpu() && x.dtype() == DType::F32 => {
+            crate::fused::residual_dropout(x, y, p, rng.random())
+        }
+        rng => Ok((x + dropout(y, p, rng)?)?),
+    }
+}
+
 /// Softmax over the last axis as a composition with a backward pass.
 pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
     Ok(candle_nn::ops::softmax(x, D::Minus1)?)
@@ -362,6 +381,20 @@ fn contiguous_f32<'a>(
     }
 }
 
+/// GELU with the tanh approximation at one point.
+#[inline]
+pub fn gelu_value(v: f32) -> f32 {
+    0.5 * v * (1.0 + fast_tanh(GELU_C * (v + GELU_A * v * v * v)))
+}
+
+/// The derivative of [`gelu_value`].
+#[inline]
+pub fn gelu_derivative(v: f32) -> f32 {
+    let t = fast_tanh(GELU_C * (v + GELU_A * v * v * v));
+    let dt = (1.0 - t * t) * GELU_C * (1.0 + 3.0 * GELU_A * v * v);
+    0.5 * (1.0 + t) + 0.5 * v * dt
+}
+
 /// GELU (tanh approximation, as GPT-2) as one fused op with a fused backward: candle's own
 /// `gelu` computes `x³` with `powf` and allocates intermediates in its backward.
 struct Gelu;
@@ -377,10 +410,7 @@ impl candle_core::CustomOp1 for Gelu {
         l: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
         let x = contiguous_f32(s, l, self.name())?;
-        let y: Vec<f32> = x
-            .iter()
-            .map(|&v| 0.5 * v * (1.0 + fast_tanh(GELU_C * (v + GELU_A * v * v * v))))
-            .collect();
+        let y: Vec<f32> = x.iter().map(|&v| gelu_value(v)).collect();
         Ok((candle_core::CpuStorage::F32(y), l.shape().clone()))
     }
 
@@ -414,11 +444,7 @@ impl candle_core::CustomOp2 for GeluGrad {
         let out: Vec<f32> = x
             .iter()
             .zip(g)
-            .map(|(&v, &g)| {
-                let t = fast_tanh(GELU_C * (v + GELU_A * v * v * v));
-                let dt = (1.0 - t * t) * GELU_C * (1.0 + 3.0 * GELU_A * v * v);
-                g * (0.5 * (1.0 + t) + 0.5 * v * dt)
-            })
+            .map(|(&v, &g)| g * gelu_derivative(v))
             .collect();
         Ok((candle_core::CpuStorage::F32(out), l1.shape().clone()))
     }

@@ -24,7 +24,7 @@ use crate::neural::{
     masked_mean, masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel,
 };
 use crate::nn::{
-    dropout, gelu, softmax_with_bias, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params,
+    dropout, residual, softmax_with_bias, BatchedEmbedding, BatchedLayerNorm, BatchedLinear, Params,
 };
 
 /// Order of the two tokens of each step.
@@ -274,10 +274,10 @@ impl MemberNet for TransformerNet {
             } else {
                 attention_composed(&qkv, &bias, (m, b, tt, heads), p, rng.as_deref_mut())?
             };
-            x = (x + dropout(&blk.proj.forward(&ctx)?, p, rng.as_deref_mut())?)?;
+            x = residual(&x, &blk.proj.forward(&ctx)?, p, rng.as_deref_mut())?;
             let h = blk.ln2.forward(&x)?;
-            let f = blk.ff_out.forward(&gelu(&blk.ff_in.forward(&h)?)?)?;
-            x = (x + dropout(&f, p, rng.as_deref_mut())?)?;
+            let f = blk.ff_out.forward(&blk.ff_in.forward_gelu(&h)?)?;
+            x = residual(&x, &f, p, rng.as_deref_mut())?;
         }
         let x = self.ln_out.forward(&x)?;
         // The second token of every step.
