@@ -25,6 +25,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use nn_kernels::{MlpShape, MlpWorkspace, StackedMlp, Transpose};
 
 use crate::error::Result;
+use crate::nn::{fast_exp, lane_dot, lane_sum};
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
     match (s, l.contiguous_offsets()) {
@@ -246,9 +247,48 @@ fn ln_dims(x: &Layout, g: &Layout, b: &Layout) -> candle_core::Result<(usize, us
 #[inline]
 fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
     let d = row.len() as f32;
-    let mean = row.iter().sum::<f32>() / d;
-    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d;
+    let mean = lane_sum(row) / d;
+    let mut acc = [0.0f32; 8];
+    let mut chunks = row.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += (v - mean) * (v - mean);
+        }
+    }
+    let tail: f32 = chunks
+        .remainder()
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum();
+    let var = (acc.iter().sum::<f32>() + tail) / d;
     (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// The largest entry of `row` (`−∞` when empty), with eight lanes so that it vectorises.
+#[inline]
+fn lane_max(row: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 8];
+    let mut chunks = row.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a = if v > *a { v } else { *a };
+        }
+    }
+    let m = acc.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    chunks.remainder().iter().fold(m, |a, &b| a.max(b))
+}
+
+/// Softmax of `row` in place (the one softmax of the fused ops).
+#[inline]
+fn softmax_in_place(row: &mut [f32]) {
+    let max = lane_max(row);
+    for v in row.iter_mut() {
+        *v = fast_exp(*v - max);
+    }
+    let inv = 1.0 / lane_sum(row);
+    for v in row.iter_mut() {
+        *v *= inv;
+    }
 }
 
 impl CustomOp3 for LayerNormOp {
@@ -344,16 +384,14 @@ impl CustomOp3 for LayerNormGrad {
                 let at = (k * n + r) * d;
                 let (xr, dyr) = (&x[at..at + d], &dy[at..at + d]);
                 let (mean, inv) = row_stats(xr, self.eps);
-                let (mut s1, mut s2) = (0.0f32, 0.0f32);
                 for i in 0..d {
                     xhat[i] = (xr[i] - mean) * inv;
                     dxhat[i] = dyr[i] * g[i];
-                    s1 += dxhat[i];
-                    s2 += dxhat[i] * xhat[i];
                     dg[i] += dyr[i] * xhat[i];
                     db[i] += dyr[i];
                 }
-                let (s1, s2) = (s1 / d as f32, s2 / d as f32);
+                let s1 = lane_sum(&dxhat) / d as f32;
+                let s2 = lane_dot(&dxhat, &xhat) / d as f32;
                 let dx = &mut rows[r * d..(r + 1) * d];
                 for i in 0..d {
                     dx[i] = inv * (dxhat[i] - s1 - xhat[i] * s2);
@@ -410,20 +448,10 @@ impl CustomOp2 for SoftmaxBias {
                 .zip(bias.chunks_exact(c))
                 .zip(ya.chunks_exact_mut(c))
             {
-                let mut max = f32::NEG_INFINITY;
                 for i in 0..c {
                     yr[i] = xr[i] + br[i];
-                    max = max.max(yr[i]);
                 }
-                let mut sum = 0.0f32;
-                for v in yr.iter_mut() {
-                    *v = (*v - max).exp();
-                    sum += *v;
-                }
-                let inv = 1.0 / sum;
-                for v in yr.iter_mut() {
-                    *v *= inv;
-                }
+                softmax_in_place(yr);
             }
         }
         Ok((CpuStorage::F32(y), xl.shape().clone()))
@@ -467,7 +495,7 @@ impl CustomOp2 for SoftmaxGrad {
             .zip(g.chunks_exact(c))
             .zip(out.chunks_exact_mut(c))
         {
-            let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+            let dot = lane_dot(yr, gr);
             for i in 0..c {
                 or[i] = yr[i] * (gr[i] - dot);
             }
@@ -844,16 +872,18 @@ impl Dropout {
         }
     }
 
-    /// SplitMix64's finaliser of `seed + i·γ` (element `i` of a SplitMix64 stream).
+    /// A 32-bit hash of `(seed, i)` (murmur3's finaliser of `i·φ ⊕ seed`), in 32-bit
+    /// arithmetic so that loops over it vectorise.
     #[inline]
     fn factor(&self, i: usize) -> f32 {
-        let mut z = self
-            .seed
-            .wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        if ((z >> 32) as u32) < self.threshold {
+        let mut z = (i as u32).wrapping_mul(0x9E37_79B1) ^ (self.seed as u32);
+        z = z.wrapping_add((self.seed >> 32) as u32);
+        z ^= z >> 16;
+        z = z.wrapping_mul(0x85EB_CA6B);
+        z ^= z >> 13;
+        z = z.wrapping_mul(0xC2B2_AE35);
+        z ^= z >> 16;
+        if z < self.threshold {
             0.0
         } else {
             self.scale
@@ -948,20 +978,10 @@ impl Attention {
         nn_kernels::matmul(p, q, Transpose::No, k, Transpose::Yes, l, dh, l, false);
         let scale = 1.0 / (dh as f32).sqrt();
         for (row, b) in p.chunks_exact_mut(l).zip(bias.chunks_exact(l)) {
-            let mut max = f32::NEG_INFINITY;
             for (v, &bv) in row.iter_mut().zip(b) {
                 *v = *v * scale + bv;
-                max = max.max(*v);
             }
-            let mut sum = 0.0;
-            for v in row.iter_mut() {
-                *v = (*v - max).exp();
-                sum += *v;
-            }
-            let inv = 1.0 / sum;
-            for v in row.iter_mut() {
-                *v *= inv;
-            }
+            softmax_in_place(row);
         }
     }
 
@@ -1127,7 +1147,7 @@ impl CustomOp3 for AttentionGrad {
                     a.drop(&mut dp, base);
                     // ∂S = P ∘ (∂P − rowsum(∂P ∘ P)), times the logit scale.
                     for (pr, dr) in p.chunks_exact(l).zip(dp.chunks_exact_mut(l)) {
-                        let dot: f32 = pr.iter().zip(dr.iter()).map(|(x, y)| x * y).sum();
+                        let dot = lane_dot(pr, dr);
                         for (d, &pv) in dr.iter_mut().zip(pr) {
                             *d = pv * (*d - dot) * scale;
                         }
