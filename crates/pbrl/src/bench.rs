@@ -209,6 +209,12 @@ const FAMILIES: [Family; 3] = [
     },
 ];
 
+/// The median of `v` (the upper one for an even count); `v` is sorted in place.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 /// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
 /// parallelism from the pool they run in).
 fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
@@ -275,6 +281,7 @@ fn pytorch_reward_reference(
 /// and with `compile` torch.compile) measured in the same invocation.
 pub fn reward_model(
     steps: usize,
+    rounds: usize,
     members: usize,
     only: Option<&str>,
     compile: bool,
@@ -285,12 +292,13 @@ pub fn reward_model(
     let _ = writeln!(
         out,
         "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up; \
+         medians of {rounds} interleaved rounds (ours, then PyTorch, in each); \
          {threads} CPU threads available; candle CPU backend with pbrl's fused ops. PyTorch: \
          benches/reference/reward_step.py, one thread, same invocation.\n"
     );
     let _ = writeln!(
         out,
-        "| model | pairs × length | ours, 1 thread (s/step) | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled, 1 thread | PyTorch eager / ours (1 thread) |"
+        "| model | pairs × length | ours, 1 thread (s/step) | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled, 1 thread | PyTorch eager / ours, 1 thread (range over rounds) |"
     );
     let _ = writeln!(out, "|---|---|---|---|---|---|---|");
     let families: Vec<&Family> = FAMILIES
@@ -301,25 +309,51 @@ pub fn reward_model(
     for f in &families {
         for (pairs, length) in [(10, 50), (64, 50), (10, 100), (64, 100)] {
             let labels = synthetic_labels(&ds, pairs, length, 2)?;
-            let one = on_threads(1, || (f.run)(1, &ds, &labels, steps))??;
-            let all = (f.run)(1, &ds, &labels, steps)?;
-            let torch = pytorch_reward_reference(f.torch, pairs, length, steps, compile);
-            torch_missing |= torch.is_none();
-            let cell = |v: Option<f64>| v.map_or("not run".to_string(), |v| format!("{v:.4}"));
-            let eager = torch.map(|t| t.0);
-            let compiled = torch.and_then(|t| t.1);
-            let ratio = eager.map_or("—".to_string(), |e| format!("{:.2}×", e / one));
+            // Interleaved rounds, medians: this VM's speed drifts by ±20% over minutes, so
+            // each round times ours and PyTorch's back to back.
+            let (mut ones, mut alls, mut eagers, mut compileds, mut ratios) =
+                (vec![], vec![], vec![], vec![], vec![]);
+            for _ in 0..rounds {
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps))??;
+                ones.push(one);
+                alls.push((f.run)(1, &ds, &labels, steps)?);
+                if let Some((e, c)) =
+                    pytorch_reward_reference(f.torch, pairs, length, steps, compile)
+                {
+                    eagers.push(e);
+                    ratios.push(e / one);
+                    compileds.extend(c);
+                }
+            }
+            torch_missing |= eagers.is_empty();
+            let (one, all) = (median(&mut ones), median(&mut alls));
+            let cell = |v: &mut Vec<f64>| {
+                if v.is_empty() {
+                    "not run".to_string()
+                } else {
+                    format!("{:.4}", median(v))
+                }
+            };
+            let (eager, compiled) = (cell(&mut eagers), cell(&mut compileds));
+            let ratio = if ratios.is_empty() {
+                "—".to_string()
+            } else {
+                ratios.sort_by(f64::total_cmp);
+                format!(
+                    "{:.2}× ({:.2}–{:.2})",
+                    median(&mut ratios),
+                    ratios[0],
+                    ratios[ratios.len() - 1]
+                )
+            };
             let _ = writeln!(
                 out,
-                "| {} | {pairs} × {length} | {one:.4} | {all:.4} | {} | {} | {ratio} |",
+                "| {} | {pairs} × {length} | {one:.4} | {all:.4} | {eager} | {compiled} | {ratio} |",
                 f.name,
-                cell(eager),
-                cell(compiled),
             );
             eprintln!(
-                "{} {pairs}×{length}: ours {one:.4} s/step (1 thread), {all:.4} ({threads}); PyTorch eager {}",
+                "{} {pairs}×{length}: ours {one:.4} s/step (1 thread), {all:.4} ({threads}); PyTorch eager {eager}; ratio {ratio}",
                 f.name,
-                cell(eager)
             );
         }
     }
@@ -512,10 +546,6 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         })?;
         twos.push(per_thread.iter().map(|t| 1.0 / t).sum::<f64>());
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let (t1, tk, tk2, two_core) = (
         median(&mut t1s),
         median(&mut tks),

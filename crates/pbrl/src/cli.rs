@@ -137,6 +137,9 @@ pub struct RewardModelBenchArgs {
     /// Timed training steps per measurement (after one warm-up step).
     #[arg(long, default_value_t = 3)]
     pub steps: usize,
+    /// Interleaved rounds of ours and PyTorch's per size (medians are reported).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
     /// Ensemble members for the batched-vs-sequential comparison.
     #[arg(long, default_value_t = 5)]
     pub members: usize,
@@ -754,11 +757,16 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         }
         Command::Bench(BenchCommand::RewardModel(a)) => {
             anyhow::ensure!(
-                a.steps >= 1 && a.members >= 1,
-                "--steps and --members must be at least 1"
+                a.steps >= 1 && a.members >= 1 && a.rounds >= 1,
+                "--steps, --rounds and --members must be at least 1"
             );
-            let report =
-                crate::bench::reward_model(a.steps, a.members, a.only.as_deref(), a.torch_compile)?;
+            let report = crate::bench::reward_model(
+                a.steps,
+                a.rounds,
+                a.members,
+                a.only.as_deref(),
+                a.torch_compile,
+            )?;
             println!("{report}");
             if let Some(path) = &a.out {
                 std::fs::write(path, &report)
