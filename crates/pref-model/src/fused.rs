@@ -62,16 +62,15 @@ impl WorkspacePool {
     }
 }
 
-/// What one forward call keeps for its backward: the activations.
-struct MlpCall {
+/// The stack an MLP op runs: its shape, member count and threads.
+#[derive(Clone)]
+struct MlpStack {
     shape: MlpShape,
     members: usize,
     threads: usize,
-    pool: Arc<WorkspacePool>,
-    saved: Arc<Mutex<Option<MlpWorkspace>>>,
 }
 
-impl MlpCall {
+impl MlpStack {
     fn net(&self, params: &[f32], input_group: usize) -> candle_core::Result<StackedMlp> {
         StackedMlp::from_params(
             self.shape.clone(),
@@ -96,6 +95,13 @@ impl MlpCall {
     }
 }
 
+/// One forward call, keeping its activations for the backward pass.
+struct MlpCall {
+    stack: MlpStack,
+    pool: Arc<WorkspacePool>,
+    saved: Arc<Mutex<Option<MlpWorkspace>>>,
+}
+
 impl Drop for MlpCall {
     fn drop(&mut self) {
         let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner()).take();
@@ -117,11 +123,11 @@ impl CustomOp2 for MlpCall {
         xs: &CpuStorage,
         xl: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let group = self.input_group(xl)?;
-        let net = self.net(f32_slice(ps, pl, self.name())?, group)?;
+        let group = self.stack.input_group(xl)?;
+        let net = self.stack.net(f32_slice(ps, pl, self.name())?, group)?;
         let rows = xl.dims()[1];
         let mut ws = self.pool.take(&net, rows);
-        net.forward_threads(f32_slice(xs, xl, self.name())?, &mut ws, self.threads);
+        net.forward_threads(f32_slice(xs, xl, self.name())?, &mut ws, self.stack.threads);
         let out = ws.output(&net).to_vec();
         let previous = self
             .saved
@@ -131,7 +137,7 @@ impl CustomOp2 for MlpCall {
         if let Some(old) = previous {
             self.pool.give(old);
         }
-        let shape = Shape::from((self.members, rows, self.shape.output));
+        let shape = Shape::from((self.stack.members, rows, self.stack.shape.output));
         Ok((CpuStorage::F32(out), shape))
     }
 
@@ -143,9 +149,7 @@ impl CustomOp2 for MlpCall {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let op = MlpGrad {
-            shape: self.shape.clone(),
-            members: self.members,
-            threads: self.threads,
+            stack: self.stack.clone(),
             saved: self.saved.clone(),
         };
         let g = params.apply_op3_no_bwd(x, &grad.contiguous()?, &op)?;
@@ -155,9 +159,7 @@ impl CustomOp2 for MlpCall {
 
 /// The parameter gradient of an [`MlpCall`], from the activations it saved.
 struct MlpGrad {
-    shape: MlpShape,
-    members: usize,
-    threads: usize,
+    stack: MlpStack,
     saved: Arc<Mutex<Option<MlpWorkspace>>>,
 }
 
@@ -175,14 +177,9 @@ impl CustomOp3 for MlpGrad {
         gs: &CpuStorage,
         gl: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let call = MlpCall {
-            shape: self.shape.clone(),
-            members: self.members,
-            threads: self.threads,
-            pool: Arc::default(),
-            saved: Arc::default(),
-        };
-        let net = call.net(f32_slice(ps, pl, self.name())?, call.input_group(xl)?)?;
+        let net = self
+            .stack
+            .net(f32_slice(ps, pl, self.name())?, self.stack.input_group(xl)?)?;
         let mut saved = self.saved.lock().unwrap_or_else(|e| e.into_inner());
         let Some(ws) = saved.as_mut() else {
             candle_core::bail!("stacked MLP: backward without a forward pass");
@@ -193,7 +190,7 @@ impl CustomOp3 for MlpGrad {
             ws,
             f32_slice(gs, gl, self.name())?,
             &mut grads,
-            self.threads,
+            self.stack.threads,
         );
         Ok((CpuStorage::F32(grads), pl.shape().clone()))
     }
@@ -213,9 +210,11 @@ pub fn stacked_mlp(
 ) -> Result<Tensor> {
     let members = params.dim(0)?;
     let call = MlpCall {
-        shape: shape.clone(),
-        members,
-        threads: threads.max(1),
+        stack: MlpStack {
+            shape: shape.clone(),
+            members,
+            threads: threads.max(1),
+        },
         pool: pool.clone(),
         saved: Arc::default(),
     };
