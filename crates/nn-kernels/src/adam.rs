@@ -71,6 +71,15 @@ impl Adam {
     /// # Panics
     /// When the lengths of `params`, `grads` and the state differ (a programming error).
     pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        self.step_decayed(params, grads, lr, 0.0);
+    }
+
+    /// One AdamW update (Loshchilov & Hutter 2019, decoupled weight decay `λ`, as PyTorch's
+    /// and candle's `AdamW`): `p ← p·(1 − lr·λ) − lr · m̂ / (√v̂ + ε)`; `λ = 0` is Adam.
+    ///
+    /// # Panics
+    /// When the lengths of `params`, `grads` and the state differ (a programming error).
+    pub fn step_decayed(&mut self, params: &mut [f32], grads: &[f32], lr: f32, decay: f32) {
         assert_eq!(
             params.len(),
             self.state.m.len(),
@@ -88,6 +97,7 @@ impl Adam {
         let c2 = 1.0 - beta2.powi(t);
         let step = lr / c1;
         let inv_c2 = 1.0 / c2;
+        let keep = 1.0 - lr * decay;
         for (((p, &g), m), v) in params
             .iter_mut()
             .zip(grads)
@@ -96,7 +106,7 @@ impl Adam {
         {
             *m = beta1 * *m + (1.0 - beta1) * g;
             *v = beta2 * *v + (1.0 - beta2) * g * g;
-            *p -= step * *m / ((*v * inv_c2).sqrt() + eps);
+            *p = *p * keep - step * *m / ((*v * inv_c2).sqrt() + eps);
         }
     }
 }

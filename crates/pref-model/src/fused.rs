@@ -13,6 +13,8 @@
 //! - [`residual_dropout`]: `x + dropout(y)`, a residual connection;
 //! - [`dropout`]: inverted dropout with a hashed mask regenerated in the backward pass;
 //! - [`attention`]: multi-head self-attention over short segments with masks and dropout;
+//! - [`transformer_block`]: a whole GPT-2 pre-LN block (the ops above chained on kept
+//!   buffers, one graph node);
 //! - [`softmax_with_bias`]: softmax over the last axis of `logits + bias` with a bias shared
 //!   by the leading axis (attention masks).
 //!
@@ -20,6 +22,9 @@
 //! tests below. On other devices the callers use the compositions.
 
 use std::sync::{Arc, Mutex};
+
+mod block;
+pub use block::{transformer_block, BlockPool, BlockShape};
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use nn_kernels::{MlpShape, MlpWorkspace, StackedMlp, Transpose};
@@ -290,6 +295,51 @@ fn softmax_in_place(row: &mut [f32]) {
     }
 }
 
+/// Layer norm of every row of `x` (rows of `gain.len()`) into `y`, gain and bias applied.
+fn ln_rows(x: &[f32], gain: &[f32], bias: &[f32], eps: f32, y: &mut [f32]) {
+    let d = gain.len();
+    for (xr, yr) in x.chunks_exact(d).zip(y.chunks_exact_mut(d)) {
+        let (mean, inv) = row_stats(xr, eps);
+        for i in 0..d {
+            yr[i] = (xr[i] - mean) * inv * gain[i] + bias[i];
+        }
+    }
+}
+
+/// The backward pass of [`ln_rows`] for output gradient `dy`: adds `∂x` into `dx` and the
+/// gain's and bias's gradients into `dgain`, `dbias`.
+fn ln_rows_backward(
+    x: &[f32],
+    gain: &[f32],
+    dy: &[f32],
+    eps: f32,
+    dx: &mut [f32],
+    dgain: &mut [f32],
+    dbias: &mut [f32],
+) {
+    let d = gain.len();
+    let mut xhat = vec![0.0f32; d];
+    let mut dxhat = vec![0.0f32; d];
+    for ((xr, dyr), dxr) in x
+        .chunks_exact(d)
+        .zip(dy.chunks_exact(d))
+        .zip(dx.chunks_exact_mut(d))
+    {
+        let (mean, inv) = row_stats(xr, eps);
+        for i in 0..d {
+            xhat[i] = (xr[i] - mean) * inv;
+            dxhat[i] = dyr[i] * gain[i];
+            dgain[i] += dyr[i] * xhat[i];
+            dbias[i] += dyr[i];
+        }
+        let s1 = lane_sum(&dxhat) / d as f32;
+        let s2 = lane_dot(&dxhat, &xhat) / d as f32;
+        for i in 0..d {
+            dxr[i] += inv * (dxhat[i] - s1 - xhat[i] * s2);
+        }
+    }
+}
+
 impl CustomOp3 for LayerNormOp {
     fn name(&self) -> &'static str {
         "pbrl-layer-norm"
@@ -314,15 +364,7 @@ impl CustomOp3 for LayerNormOp {
         for k in 0..m {
             let (g, b) = (&gain[k * d..(k + 1) * d], &bias[k * d..(k + 1) * d]);
             let block = k * n * d..(k + 1) * n * d;
-            for (xr, yr) in x[block.clone()]
-                .chunks_exact(d)
-                .zip(y[block].chunks_exact_mut(d))
-            {
-                let (mean, inv) = row_stats(xr, self.eps);
-                for i in 0..d {
-                    yr[i] = (xr[i] - mean) * inv * g[i] + b[i];
-                }
-            }
+            ln_rows(&x[block.clone()], g, b, self.eps, &mut y[block]);
         }
         Ok((CpuStorage::F32(y), xl.shape().clone()))
     }
@@ -373,29 +415,12 @@ impl CustomOp3 for LayerNormGrad {
         let gain = f32_slice(gs, gl, self.name())?;
         let dy = f32_slice(ds, dl, self.name())?;
         let mut out = vec![0.0f32; m * (n + 2) * d];
-        let mut xhat = vec![0.0f32; d];
-        let mut dxhat = vec![0.0f32; d];
         for k in 0..m {
             let g = &gain[k * d..(k + 1) * d];
             let (rows, params) = out[k * (n + 2) * d..(k + 1) * (n + 2) * d].split_at_mut(n * d);
             let (dg, db) = params.split_at_mut(d);
-            for r in 0..n {
-                let at = (k * n + r) * d;
-                let (xr, dyr) = (&x[at..at + d], &dy[at..at + d]);
-                let (mean, inv) = row_stats(xr, self.eps);
-                for i in 0..d {
-                    xhat[i] = (xr[i] - mean) * inv;
-                    dxhat[i] = dyr[i] * g[i];
-                    dg[i] += dyr[i] * xhat[i];
-                    db[i] += dyr[i];
-                }
-                let s1 = lane_sum(&dxhat) / d as f32;
-                let s2 = lane_dot(&dxhat, &xhat) / d as f32;
-                let dx = &mut rows[r * d..(r + 1) * d];
-                for i in 0..d {
-                    dx[i] = inv * (dxhat[i] - s1 - xhat[i] * s2);
-                }
-            }
+            let block = k * n * d..(k + 1) * n * d;
+            ln_rows_backward(&x[block.clone()], g, &dy[block], self.eps, rows, dg, db);
         }
         Ok((CpuStorage::F32(out), Shape::from((m, n + 2, d))))
     }
@@ -521,6 +546,68 @@ fn gemm_threads(flops: usize) -> usize {
     }
 }
 
+/// `y = x·W + b` for one layer: `x: [N, in]`, `W: [in, out]`, `b: [out]`, `y: [N, out]`
+/// overwritten (the bias folded into the product).
+fn affine(x: &[f32], w: &[f32], b: &[f32], y: &mut [f32]) {
+    let o = b.len();
+    let (i, n) = (w.len() / o, y.len() / o);
+    for row in y.chunks_exact_mut(o) {
+        row.copy_from_slice(b);
+    }
+    nn_kernels::matmul_threads(
+        y,
+        x,
+        Transpose::No,
+        w,
+        Transpose::No,
+        n,
+        i,
+        o,
+        true,
+        gemm_threads(n * i * o),
+    );
+}
+
+/// `∂x = ∂y·Wᵀ` of [`affine`] with `out` outputs, into `dx: [N, in]` (overwritten).
+fn affine_grad_input(dy: &[f32], w: &[f32], out: usize, dx: &mut [f32]) {
+    let (i, n) = (w.len() / out, dy.len() / out);
+    nn_kernels::matmul_threads(
+        dx,
+        dy,
+        Transpose::No,
+        w,
+        Transpose::Yes,
+        n,
+        out,
+        i,
+        false,
+        gemm_threads(n * i * out),
+    );
+}
+
+/// `∂W = xᵀ·∂y` (overwritten) and `∂b = Σ_rows ∂y` (added) of [`affine`].
+fn affine_grad_params(x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
+    let o = db.len();
+    let (i, n) = (dw.len() / o, dy.len() / o);
+    nn_kernels::matmul_threads(
+        dw,
+        x,
+        Transpose::Yes,
+        dy,
+        Transpose::No,
+        i,
+        n,
+        o,
+        false,
+        gemm_threads(n * i * o),
+    );
+    for row in dy.chunks_exact(o) {
+        for (s, &v) in db.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+}
+
 /// Checks `x: [M, N, in]`, `w: [M, in, out]` and returns `(M, N, in, out)`.
 fn linear_dims(x: &Layout, w: &Layout) -> candle_core::Result<(usize, usize, usize, usize)> {
     let (&[m, n, i], &[wm, wi, o]) = (x.dims(), w.dims()) else {
@@ -561,23 +648,12 @@ impl CustomOp3 for LinearOp {
         let w = f32_slice(ws, wl, self.name())?;
         let b = f32_slice(bs, bl, self.name())?;
         let mut y = vec![0.0f32; m * n * o];
-        let threads = gemm_threads(n * i * o);
         for k in 0..m {
-            let yk = &mut y[k * n * o..(k + 1) * n * o];
-            for row in yk.chunks_exact_mut(o) {
-                row.copy_from_slice(&b[k * o..(k + 1) * o]);
-            }
-            nn_kernels::matmul_threads(
-                yk,
+            affine(
                 &x[k * n * i..(k + 1) * n * i],
-                Transpose::No,
                 &w[k * i * o..(k + 1) * i * o],
-                Transpose::No,
-                n,
-                i,
-                o,
-                true,
-                threads,
+                &b[k * o..(k + 1) * o],
+                &mut y[k * n * o..(k + 1) * n * o],
             );
         }
         Ok((CpuStorage::F32(y), Shape::from((m, n, o))))
@@ -628,19 +704,12 @@ impl CustomOp2 for LinearGradInput {
         let g = f32_slice(gs, gl, self.name())?;
         let w = f32_slice(ws, wl, self.name())?;
         let mut dx = vec![0.0f32; m * n * i];
-        let threads = gemm_threads(n * i * o);
         for k in 0..m {
-            nn_kernels::matmul_threads(
-                &mut dx[k * n * i..(k + 1) * n * i],
+            affine_grad_input(
                 &g[k * n * o..(k + 1) * n * o],
-                Transpose::No,
                 &w[k * i * o..(k + 1) * i * o],
-                Transpose::Yes,
-                n,
                 o,
-                i,
-                false,
-                threads,
+                &mut dx[k * n * i..(k + 1) * n * i],
             );
         }
         Ok((CpuStorage::F32(dx), Shape::from((m, n, i))))
@@ -672,27 +741,14 @@ impl CustomOp2 for LinearGradParams {
         let x = f32_slice(xs, xl, self.name())?;
         let g = f32_slice(gs, gl, self.name())?;
         let mut out = vec![0.0f32; m * (i + 1) * o];
-        let threads = gemm_threads(n * i * o);
         for k in 0..m {
             let (dw, db) = out[k * (i + 1) * o..(k + 1) * (i + 1) * o].split_at_mut(i * o);
-            let gk = &g[k * n * o..(k + 1) * n * o];
-            nn_kernels::matmul_threads(
-                dw,
+            affine_grad_params(
                 &x[k * n * i..(k + 1) * n * i],
-                Transpose::Yes,
-                gk,
-                Transpose::No,
-                i,
-                n,
-                o,
-                false,
-                threads,
+                &g[k * n * o..(k + 1) * n * o],
+                dw,
+                db,
             );
-            for row in gk.chunks_exact(o) {
-                for (s, &v) in db.iter_mut().zip(row) {
-                    *s += v;
-                }
-            }
         }
         Ok((CpuStorage::F32(out), Shape::from((m, i + 1, o))))
     }
@@ -989,34 +1045,10 @@ impl Attention {
         ((m * segments + s) * self.heads + h) * self.len * self.len
     }
 
-    /// Applies the dropout mask of block `base` to `p` in place.
-    fn drop(&self, p: &mut [f32], base: usize) {
-        if let Some(d) = &self.dropout {
-            for (i, v) in p.iter_mut().enumerate() {
-                *v *= d.factor(base + i);
-            }
-        }
-    }
-}
-
-impl CustomOp2 for Attention {
-    fn name(&self) -> &'static str {
-        "pbrl-attention"
-    }
-
-    fn cpu_fwd(
-        &self,
-        qs: &CpuStorage,
-        ql: &Layout,
-        bs: &CpuStorage,
-        bl: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
+    /// The attention output `ctx: [M·segments·L, E]` of `qkv: [M·segments·L, 3E]`.
+    fn forward_into(&self, qkv: &[f32], bias: &[f32], segments: usize, e: usize, ctx: &mut [f32]) {
         use rayon::prelude::*;
-        let (m, segments, e) = self.dims(ql, bl)?;
-        let qkv = f32_slice(qs, ql, self.name())?;
-        let bias = f32_slice(bs, bl, self.name())?;
         let (l, dh) = (self.len, e / self.heads);
-        let mut ctx = vec![0.0f32; m * segments * l * e];
         ctx.par_chunks_mut(l * e)
             .enumerate()
             .for_each(|(job, out)| {
@@ -1048,6 +1080,134 @@ impl CustomOp2 for Attention {
                     }
                 }
             });
+    }
+
+    /// `∂qkv` (overwritten) of [`Attention::forward_into`] given `∂ctx`.
+    fn backward_into(
+        &self,
+        qkv: &[f32],
+        bias: &[f32],
+        g: &[f32],
+        segments: usize,
+        e: usize,
+        dqkv: &mut [f32],
+    ) {
+        use rayon::prelude::*;
+        let (l, dh) = (self.len, e / self.heads);
+        let scale = 1.0 / (dh as f32).sqrt();
+        dqkv.par_chunks_mut(l * 3 * e)
+            .enumerate()
+            .for_each(|(job, out)| {
+                let (mi, s) = (job / segments, job % segments);
+                let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
+                let gseg = &g[job * l * e..(job + 1) * l * e];
+                let b = &bias[s * l * l..(s + 1) * l * l];
+                let buf = || vec![0.0f32; l * dh];
+                let (mut q, mut k, mut v, mut go) = (buf(), buf(), buf(), buf());
+                let (mut dq, mut dk, mut dv) = (buf(), buf(), buf());
+                let (mut p, mut pd, mut dp) =
+                    (vec![0.0; l * l], vec![0.0; l * l], vec![0.0; l * l]);
+                for h in 0..self.heads {
+                    Self::gather(seg, 0, h, dh, e, &mut q);
+                    Self::gather(seg, 1, h, dh, e, &mut k);
+                    Self::gather(seg, 2, h, dh, e, &mut v);
+                    for (row, o) in gseg.chunks_exact(e).zip(go.chunks_exact_mut(dh)) {
+                        o.copy_from_slice(&row[h * dh..(h + 1) * dh]);
+                    }
+                    self.weights(&q, &k, b, dh, &mut p);
+                    pd.copy_from_slice(&p);
+                    let base = self.weight_index(mi, s, h, segments);
+                    self.drop(&mut pd, base);
+                    // ∂V = Pdᵀ ∂O, ∂Pd = ∂O Vᵀ, ∂P = ∂Pd ∘ mask.
+                    nn_kernels::matmul(
+                        &mut dv,
+                        &pd,
+                        Transpose::Yes,
+                        &go,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    nn_kernels::matmul(
+                        &mut dp,
+                        &go,
+                        Transpose::No,
+                        &v,
+                        Transpose::Yes,
+                        l,
+                        dh,
+                        l,
+                        false,
+                    );
+                    self.drop(&mut dp, base);
+                    // ∂S = P ∘ (∂P − rowsum(∂P ∘ P)), times the logit scale.
+                    for (pr, dr) in p.chunks_exact(l).zip(dp.chunks_exact_mut(l)) {
+                        let dot = lane_dot(pr, dr);
+                        for (d, &pv) in dr.iter_mut().zip(pr) {
+                            *d = pv * (*d - dot) * scale;
+                        }
+                    }
+                    nn_kernels::matmul(
+                        &mut dq,
+                        &dp,
+                        Transpose::No,
+                        &k,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    nn_kernels::matmul(
+                        &mut dk,
+                        &dp,
+                        Transpose::Yes,
+                        &q,
+                        Transpose::No,
+                        l,
+                        l,
+                        dh,
+                        false,
+                    );
+                    for (part, src) in [(0, &dq), (1, &dk), (2, &dv)] {
+                        for (row, r) in out.chunks_exact_mut(3 * e).zip(src.chunks_exact(dh)) {
+                            row[part * e + h * dh..part * e + (h + 1) * dh].copy_from_slice(r);
+                        }
+                    }
+                }
+            });
+    }
+
+    /// Applies the dropout mask of block `base` to `p` in place.
+    fn drop(&self, p: &mut [f32], base: usize) {
+        if let Some(d) = &self.dropout {
+            for (i, v) in p.iter_mut().enumerate() {
+                *v *= d.factor(base + i);
+            }
+        }
+    }
+}
+
+impl CustomOp2 for Attention {
+    fn name(&self) -> &'static str {
+        "pbrl-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        qs: &CpuStorage,
+        ql: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, segments, e) = self.dims(ql, bl)?;
+        let qkv = f32_slice(qs, ql, self.name())?;
+        let bias = f32_slice(bs, bl, self.name())?;
+        let l = self.len;
+        let mut ctx = vec![0.0f32; m * segments * l * e];
+        self.forward_into(qkv, bias, segments, e, &mut ctx);
         Ok((CpuStorage::F32(ctx), Shape::from((m, segments * l, e))))
     }
 
@@ -1085,7 +1245,6 @@ impl CustomOp3 for AttentionGrad {
         gs: &CpuStorage,
         gl: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        use rayon::prelude::*;
         let a = &self.0;
         let (m, segments, e) = a.dims(ql, bl)?;
         if gl.dims() != [m, segments * a.len, e] {
@@ -1094,92 +1253,8 @@ impl CustomOp3 for AttentionGrad {
         let qkv = f32_slice(qs, ql, self.name())?;
         let bias = f32_slice(bs, bl, self.name())?;
         let g = f32_slice(gs, gl, self.name())?;
-        let (l, dh) = (a.len, e / a.heads);
-        let scale = 1.0 / (dh as f32).sqrt();
         let mut dqkv = vec![0.0f32; qkv.len()];
-        dqkv.par_chunks_mut(l * 3 * e)
-            .enumerate()
-            .for_each(|(job, out)| {
-                let (mi, s) = (job / segments, job % segments);
-                let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
-                let gseg = &g[job * l * e..(job + 1) * l * e];
-                let b = &bias[s * l * l..(s + 1) * l * l];
-                let buf = || vec![0.0f32; l * dh];
-                let (mut q, mut k, mut v, mut go) = (buf(), buf(), buf(), buf());
-                let (mut dq, mut dk, mut dv) = (buf(), buf(), buf());
-                let (mut p, mut pd, mut dp) =
-                    (vec![0.0; l * l], vec![0.0; l * l], vec![0.0; l * l]);
-                for h in 0..a.heads {
-                    Attention::gather(seg, 0, h, dh, e, &mut q);
-                    Attention::gather(seg, 1, h, dh, e, &mut k);
-                    Attention::gather(seg, 2, h, dh, e, &mut v);
-                    for (row, o) in gseg.chunks_exact(e).zip(go.chunks_exact_mut(dh)) {
-                        o.copy_from_slice(&row[h * dh..(h + 1) * dh]);
-                    }
-                    a.weights(&q, &k, b, dh, &mut p);
-                    pd.copy_from_slice(&p);
-                    let base = a.weight_index(mi, s, h, segments);
-                    a.drop(&mut pd, base);
-                    // ∂V = Pdᵀ ∂O, ∂Pd = ∂O Vᵀ, ∂P = ∂Pd ∘ mask.
-                    nn_kernels::matmul(
-                        &mut dv,
-                        &pd,
-                        Transpose::Yes,
-                        &go,
-                        Transpose::No,
-                        l,
-                        l,
-                        dh,
-                        false,
-                    );
-                    nn_kernels::matmul(
-                        &mut dp,
-                        &go,
-                        Transpose::No,
-                        &v,
-                        Transpose::Yes,
-                        l,
-                        dh,
-                        l,
-                        false,
-                    );
-                    a.drop(&mut dp, base);
-                    // ∂S = P ∘ (∂P − rowsum(∂P ∘ P)), times the logit scale.
-                    for (pr, dr) in p.chunks_exact(l).zip(dp.chunks_exact_mut(l)) {
-                        let dot = lane_dot(pr, dr);
-                        for (d, &pv) in dr.iter_mut().zip(pr) {
-                            *d = pv * (*d - dot) * scale;
-                        }
-                    }
-                    nn_kernels::matmul(
-                        &mut dq,
-                        &dp,
-                        Transpose::No,
-                        &k,
-                        Transpose::No,
-                        l,
-                        l,
-                        dh,
-                        false,
-                    );
-                    nn_kernels::matmul(
-                        &mut dk,
-                        &dp,
-                        Transpose::Yes,
-                        &q,
-                        Transpose::No,
-                        l,
-                        l,
-                        dh,
-                        false,
-                    );
-                    for (part, src) in [(0, &dq), (1, &dk), (2, &dv)] {
-                        for (row, r) in out.chunks_exact_mut(3 * e).zip(src.chunks_exact(dh)) {
-                            row[part * e + h * dh..part * e + (h + 1) * dh].copy_from_slice(r);
-                        }
-                    }
-                }
-            });
+        a.backward_into(qkv, bias, g, segments, e, &mut dqkv);
         Ok((CpuStorage::F32(dqkv), ql.shape().clone()))
     }
 }
@@ -1209,7 +1284,7 @@ pub fn attention(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use candle_core::{Device, Tensor, Var};
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
@@ -1217,14 +1292,14 @@ mod tests {
     use super::*;
     use crate::nn::{softmax_last, BatchedLayerNorm, Params};
 
-    fn random(shape: &[usize], seed: u64) -> Tensor {
+    pub(crate) fn random(shape: &[usize], seed: u64) -> Tensor {
         let mut rng = StdRng::seed_from_u64(seed);
         let n: usize = shape.iter().product();
         let v: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
     }
 
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    pub(crate) fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
             .unwrap()
             .abs()
@@ -1276,21 +1351,21 @@ mod tests {
     }
 
     /// Tolerances of [`check_against_composition`].
-    struct Tolerance {
+    pub(crate) struct Tolerance {
         /// Largest value difference from the composition.
-        value: f32,
+        pub(crate) value: f32,
         /// Largest gradient difference from the composition.
-        grad: f32,
+        pub(crate) grad: f32,
         /// Finite-difference step.
-        step: f32,
+        pub(crate) step: f32,
         /// Largest relative finite-difference error.
-        fd: f32,
+        pub(crate) fd: f32,
     }
 
     /// Checks a fused op against the composition of candle ops it replaces: the values, every
     /// variable's gradient of a random projection of the output, and central finite
     /// differences of the fused op.
-    fn check_against_composition(
+    pub(crate) fn check_against_composition(
         fused: &dyn Fn() -> Tensor,
         composed: &dyn Fn() -> Tensor,
         vars: &[(String, Var)],
@@ -1315,7 +1390,7 @@ mod tests {
         }
     }
 
-    fn named(x: &Var, params: &Params) -> Vec<(String, Var)> {
+    pub(crate) fn named(x: &Var, params: &Params) -> Vec<(String, Var)> {
         let mut v = vec![("input".to_string(), x.clone())];
         v.extend(params.named().iter().cloned());
         v

@@ -60,6 +60,7 @@ pub mod mlp;
 pub mod model;
 pub mod neural;
 pub mod nn;
+pub mod optim;
 pub mod relabel;
 pub mod transformer;
 

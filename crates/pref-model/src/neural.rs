@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
+use crate::optim::AdamW;
 use candle_core::{Device, Tensor, D};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -730,14 +730,7 @@ impl<N: MemberNet> NeuralRewardModel<N> {
             },
             None => self.label_weights(train.len()),
         };
-        let mut opt = AdamW::new(
-            self.params.vars(),
-            ParamsAdamW {
-                lr: cfg.lr_at(0),
-                weight_decay: cfg.weight_decay,
-                ..ParamsAdamW::default()
-            },
-        )?;
+        let mut opt = AdamW::new(self.params.vars(), cfg.lr_at(0), cfg.weight_decay)?;
         let m = self.config.members;
         let p = cfg.batch_pairs.min(train.len());
         let mut cursor = train.len();

@@ -157,6 +157,11 @@ pub struct BatchedLayerNorm {
 }
 
 impl BatchedLayerNorm {
+    /// The gain and bias `[M, 1, D]` and epsilon.
+    pub fn parts(&self) -> (&Tensor, &Tensor, f64) {
+        (self.gain.as_tensor(), self.bias.as_tensor(), self.eps)
+    }
+
     /// Gain one, bias zero.
     pub fn new(
         params: &mut Params,

@@ -14,12 +14,15 @@
 //! attention's logits are divided by √(value width) = 1 (not √(key width)), and padded keys
 //! are masked out properly (the official code's mask constant −1e-4 barely masks them).
 
+use std::sync::Arc;
+
 use candle_core::{Device, Tensor};
 use rand::rngs::StdRng;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::fused::{BlockPool, BlockShape};
 use crate::neural::{
     masked_mean, masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel,
 };
@@ -137,6 +140,26 @@ struct Block {
     ff_out: BatchedLinear,
 }
 
+impl Block {
+    /// The block's parameters as one `[M, P]` tensor in [`BlockShape::part_lengths`]' order
+    /// (gradients flow back to each parameter through the concatenation).
+    fn flat_params(&self, m: usize, shape: &BlockShape) -> Result<Tensor> {
+        let (g1, b1, _) = self.ln1.parts();
+        let (g2, b2, _) = self.ln2.parts();
+        let (wqkv, bqkv) = self.qkv.weight_and_bias();
+        let (wo, bo) = self.proj.weight_and_bias();
+        let (win, bin) = self.ff_in.weight_and_bias();
+        let (wout, bout) = self.ff_out.weight_and_bias();
+        let parts = [g1, b1, wqkv, bqkv, wo, bo, g2, b2, win, bin, wout, bout];
+        let flat = parts
+            .iter()
+            .zip(shape.part_lengths())
+            .map(|(t, n)| t.reshape((m, n)))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Tensor::cat(&flat, 1)?)
+    }
+}
+
 #[derive(Debug, Clone)]
 enum Head {
     /// Preference attention: one projection to query, key and value.
@@ -157,6 +180,8 @@ pub struct TransformerNet {
     blocks: Vec<Block>,
     ln_out: BatchedLayerNorm,
     head: Head,
+    /// Buffers of the fused blocks, kept between steps.
+    pool: Arc<BlockPool>,
 }
 
 /// The Preference Transformer reward model (an ensemble when `members > 1`).
@@ -226,6 +251,7 @@ impl MemberNet for TransformerNet {
             blocks,
             ln_out,
             head,
+            pool: Arc::default(),
         })
     }
 
@@ -266,6 +292,28 @@ impl MemberNet for TransformerNet {
         let heads = c.heads;
         let tt = 2 * t;
         for blk in &self.blocks {
+            if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
+                // The seeds the composed path below would draw, in its order.
+                let seeds = rng.as_deref_mut().map(|r| {
+                    let attention = r.random::<u64>();
+                    if p > 0.0 {
+                        [attention, r.random(), r.random()]
+                    } else {
+                        [attention, 0, 0]
+                    }
+                });
+                let shape = BlockShape {
+                    width: e,
+                    ff: c.ff_dim,
+                    heads,
+                    len: tt,
+                    eps: blk.ln1.parts().2 as f32,
+                };
+                let params = blk.flat_params(m, &shape)?;
+                let drop = seeds.map(|s| (p, s));
+                x = crate::fused::transformer_block(&x, &params, &bias, shape, drop, &self.pool)?;
+                continue;
+            }
             let h = blk.ln1.forward(&x)?;
             let qkv = blk.qkv.forward(&h)?;
             let ctx = if qkv.device().is_cpu() && qkv.dtype() == candle_core::DType::F32 {
@@ -385,4 +433,89 @@ pub fn attention_composed(
         .contiguous()?
         .reshape((m, b * tt, e))?;
     Ok(ctx)
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Var};
+    use rand::SeedableRng;
+
+    use super::*;
+    use crate::fused::tests::{check_against_composition, named, random, Tolerance};
+    use crate::nn::Params;
+
+    /// One block as the chain of single fused ops the forward pass used before the whole-block
+    /// op, with the same dropout seeds: the fused block must give the same values and
+    /// gradients, and match finite differences, with dropout on and off.
+    #[test]
+    fn fused_block_matches_the_chain_of_single_ops() {
+        let (m, b, t, e, ff, heads) = (2, 3, 4, 8, 16, 2);
+        let tt = 2 * t;
+        let dev = Device::Cpu;
+        let mut rng = StdRng::seed_from_u64(3);
+        let mut params = Params::new();
+        let lin = |p: &mut Params, rng: &mut StdRng, name: &str, i, o| {
+            BatchedLinear::new(p, name, m, i, o, rng, &dev).unwrap()
+        };
+        let blk = Block {
+            ln1: BatchedLayerNorm::new(&mut params, "ln1", m, e, &dev).unwrap(),
+            qkv: lin(&mut params, &mut rng, "qkv", e, 3 * e),
+            proj: lin(&mut params, &mut rng, "proj", e, e),
+            ln2: BatchedLayerNorm::new(&mut params, "ln2", m, e, &dev).unwrap(),
+            ff_in: lin(&mut params, &mut rng, "ff_in", e, ff),
+            ff_out: lin(&mut params, &mut rng, "ff_out", ff, e),
+        };
+        for (i, (_, v)) in params.named().iter().enumerate() {
+            let t = (v.as_tensor() + random(v.as_tensor().dims(), 40 + i as u64)).unwrap();
+            v.set(&t).unwrap();
+        }
+        // The last step of segment 1 is padding.
+        let mut mask = vec![1.0f32; b * t];
+        mask[t + t - 1] = 0.0;
+        let bias = causal_padding_bias(&mask, b, t, &dev).unwrap();
+        let x = Var::from_tensor(&random(&[m, b * tt, e], 7)).unwrap();
+        let shape = BlockShape {
+            width: e,
+            ff,
+            heads,
+            len: tt,
+            eps: blk.ln1.parts().2 as f32,
+        };
+        for p in [0.0, 0.25] {
+            let seeds = [11, 12, 13];
+            let fused = || {
+                let params = blk.flat_params(m, &shape).unwrap();
+                let drop = Some((p, seeds));
+                let pool = Arc::default();
+                crate::fused::transformer_block(x.as_tensor(), &params, &bias, shape, drop, &pool)
+                    .unwrap()
+            };
+            let chain = || {
+                let x = x.as_tensor();
+                let h = blk.ln1.forward(x).unwrap();
+                let qkv = blk.qkv.forward(&h).unwrap();
+                let drop = Some((p, seeds[0]));
+                let ctx = crate::fused::attention(&qkv, &bias, heads, tt, drop).unwrap();
+                let a = blk.proj.forward(&ctx).unwrap();
+                let y1 = crate::fused::residual_dropout(x, &a, p, seeds[1]).unwrap();
+                let h = blk.ln2.forward(&y1).unwrap();
+                let f = blk
+                    .ff_out
+                    .forward(&blk.ff_in.forward_gelu(&h).unwrap())
+                    .unwrap();
+                crate::fused::residual_dropout(&y1, &f, p, seeds[2]).unwrap()
+            };
+            check_against_composition(
+                &fused,
+                &chain,
+                &named(&x, &params),
+                Tolerance {
+                    value: 1e-5,
+                    grad: 1e-4,
+                    step: 1e-2,
+                    fd: 2e-2,
+                },
+            );
+        }
+    }
 }
