@@ -91,7 +91,9 @@ fn train(steps: usize, pairs: usize) -> TrainConfig {
 }
 
 /// Seconds per training step of `members` batched members, measured over `steps` steps after
-/// one warm-up step.
+/// one warm-up step. A fit also scores its labels once after training (its report); that
+/// fixed cost is taken out by timing a fit of one step and one of `1 + steps` and dividing
+/// the difference, so the figure is the step alone, as the PyTorch reference times it.
 fn seconds_per_step<N: MemberNet>(
     net: &N::Config,
     members: usize,
@@ -101,10 +103,13 @@ fn seconds_per_step<N: MemberNet>(
 ) -> anyhow::Result<f64> {
     let mut model = bench_model::<N>(net.clone(), members, train(1, labels.len()))?;
     model.fit(ds, labels)?;
-    *model.train_config_mut() = train(steps, labels.len());
     let t = Instant::now();
     model.fit(ds, labels)?;
-    Ok(t.elapsed().as_secs_f64() / steps as f64)
+    let one = t.elapsed().as_secs_f64();
+    *model.train_config_mut() = train(1 + steps, labels.len());
+    let t = Instant::now();
+    model.fit(ds, labels)?;
+    Ok((t.elapsed().as_secs_f64() - one).max(0.0) / steps as f64)
 }
 
 /// One model family measured by the reward-model bench.
@@ -291,7 +296,8 @@ pub fn reward_model(
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up; \
+        "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up \
+         (a fit's fixed cost, scoring its labels once, taken out by differencing two fits); \
          medians of {rounds} interleaved rounds (ours, then PyTorch, in each); \
          {threads} CPU threads available; candle CPU backend with pbrl's fused ops. PyTorch: \
          benches/reference/reward_step.py, one thread, same invocation.\n"
