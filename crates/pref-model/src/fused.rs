@@ -1390,6 +1390,15 @@ pub(crate) mod tests {
         }
     }
 
+    /// Moves every parameter off its initial value (layer norms start at gain 1, bias 0) so
+    /// that its gradient is generic.
+    pub(crate) fn perturb(params: &Params, seed: u64) {
+        for (i, (_, v)) in params.named().iter().enumerate() {
+            let t = (v.as_tensor() + random(v.as_tensor().dims(), seed + i as u64)).unwrap();
+            v.set(&t).unwrap();
+        }
+    }
+
     pub(crate) fn named(x: &Var, params: &Params) -> Vec<(String, Var)> {
         let mut v = vec![("input".to_string(), x.clone())];
         v.extend(params.named().iter().cloned());
@@ -1401,11 +1410,7 @@ pub(crate) mod tests {
         let (m, n, d) = (2, 7, 12);
         let mut params = Params::new();
         let ln = BatchedLayerNorm::new(&mut params, "ln", m, d, &Device::Cpu).unwrap();
-        // Move gain and bias off their initial values so their gradients are generic.
-        for (i, (_, v)) in params.named().iter().enumerate() {
-            let t = (v.as_tensor() + random(v.as_tensor().dims(), 10 + i as u64)).unwrap();
-            v.set(&t).unwrap();
-        }
+        perturb(&params, 10);
         let x = Var::from_tensor(&(random(&[m, n, d], 1) * 3.0).unwrap()).unwrap();
         check_against_composition(
             &|| ln.forward(x.as_tensor()).unwrap(),

@@ -441,7 +441,7 @@ mod tests {
     use rand::SeedableRng;
 
     use super::*;
-    use crate::fused::tests::{check_against_composition, named, random, Tolerance};
+    use crate::fused::tests::{check_against_composition, named, perturb, random, Tolerance};
     use crate::nn::Params;
 
     /// One block as the chain of single fused ops the forward pass used before the whole-block
@@ -465,10 +465,7 @@ mod tests {
             ff_in: lin(&mut params, &mut rng, "ff_in", e, ff),
             ff_out: lin(&mut params, &mut rng, "ff_out", ff, e),
         };
-        for (i, (_, v)) in params.named().iter().enumerate() {
-            let t = (v.as_tensor() + random(v.as_tensor().dims(), 40 + i as u64)).unwrap();
-            v.set(&t).unwrap();
-        }
+        perturb(&params, 40);
         // The last step of segment 1 is padding.
         let mut mask = vec![1.0f32; b * t];
         mask[t + t - 1] = 0.0;
