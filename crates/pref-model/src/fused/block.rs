@@ -42,7 +42,7 @@ const PARTS: [&str; 12] = [
 ];
 
 impl BlockShape {
-    /// Per-member lengths of the parameters, in [`PARTS`]' order: layer norm 1 (gain, bias),
+    /// Per-member lengths of the parameters, in this order: layer norm 1 (gain, bias),
     /// the query-key-value projection `[E, 3E]` and bias, the output projection `[E, E]` and
     /// bias, layer norm 2, the feed-forward layers `[E, F]`, `[F, E]` with biases.
     pub fn part_lengths(&self) -> [usize; 12] {
