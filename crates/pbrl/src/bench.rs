@@ -220,6 +220,19 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// Sizes candle's own worker pool to one thread, unless `CANDLE_NUM_THREADS` says otherwise,
+/// and returns the threads it has. candle runs elementwise kernels of 64K elements or more
+/// on that pool, which it sizes once per process (from `CANDLE_NUM_THREADS`, else
+/// `RAYON_NUM_THREADS`, else the cores), whatever rayon pool the caller runs in: left at its
+/// default, a "1 thread" step would borrow the second core for them, against a PyTorch
+/// reference held to one thread. Has an effect only before candle's first such kernel.
+fn candle_elementwise_threads() -> usize {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    candle_core::utils::barrier_pool().n_workers() + 1
+}
+
 /// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
 /// parallelism from the pool they run in).
 fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
@@ -291,6 +304,7 @@ pub fn reward_model(
     only: Option<&str>,
     compile: bool,
 ) -> anyhow::Result<String> {
+    let elementwise = candle_elementwise_threads();
     let ds = synthetic_dataset(40, 1)?;
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
     let mut out = String::new();
@@ -299,8 +313,9 @@ pub fn reward_model(
         "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up \
          (a fit's fixed cost, scoring its labels once, taken out by differencing two fits); \
          medians of {rounds} interleaved rounds (ours, then PyTorch, in each); \
-         {threads} CPU threads available; candle CPU backend with pbrl's fused ops. PyTorch: \
-         benches/reference/reward_step.py, one thread, same invocation.\n"
+         {threads} CPU threads available; candle CPU backend with pbrl's fused ops; candle's \
+         own pool for large elementwise kernels: {elementwise} thread(s) in every column. \
+         PyTorch: benches/reference/reward_step.py, one thread, same invocation.\n"
     );
     let _ = writeln!(
         out,
