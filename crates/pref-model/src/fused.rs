@@ -14,13 +14,15 @@
 //! - [`dropout`]: inverted dropout with a hashed mask regenerated in the backward pass;
 //! - [`attention`]: multi-head self-attention over short segments with masks and dropout;
 //! - [`transformer_block`]: a whole GPT-2 pre-LN block (the ops above chained on kept
-//!   buffers, one graph node);
+//!   buffers, one graph node), optionally computing only some tokens' outputs
+//!   ([`KeepRows`]);
 //! - [`softmax_with_bias`]: softmax over the last axis of `logits + bias` with a bias shared
 //!   by the leading axis (attention masks).
 //!
 //! Each is checked against the composed candle ops and against finite differences in the
 //! tests below. On other devices the callers use the compositions.
 
+use std::borrow::Cow;
 use std::sync::{Arc, Mutex};
 
 mod block;
@@ -982,6 +984,60 @@ pub fn dropout(x: &Tensor, p: f32, seed: u64) -> Result<Tensor> {
     Ok(x.contiguous()?.apply_op1(Dropout::new(p, seed))?)
 }
 
+/// The tokens whose output an attention op or a block computes: every `stride`-th one from `offset` (the
+/// whole sequence with stride 1). A model that reads only some tokens of its last block
+/// (the Preference Transformer reads the second token of every step) skips the output
+/// projection and feed-forward of the others; keys and values still come from every token.
+/// The kept outputs and every gradient equal the full block's, dropout masks included.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct KeepRows {
+    /// Distance between kept tokens (dividing the segment length).
+    pub stride: usize,
+    /// Position of the first kept token (below `stride`).
+    pub offset: usize,
+}
+
+impl KeepRows {
+    /// Every token.
+    pub const ALL: KeepRows = KeepRows {
+        stride: 1,
+        offset: 0,
+    };
+
+    /// The row of the full `[M·N, ·]` layout that kept row `r` is (kept rows of all members
+    /// in order, `N` a multiple of the stride).
+    fn full_row(&self, r: usize) -> usize {
+        r * self.stride + self.offset
+    }
+
+    /// The kept rows of `v: [M·N, width]`, borrowed when every row is kept.
+    fn gather<'a>(&self, v: &'a [f32], width: usize) -> Cow<'a, [f32]> {
+        if *self == Self::ALL {
+            return Cow::Borrowed(v);
+        }
+        let rows = v.len() / width / self.stride;
+        let mut out = Vec::with_capacity(rows * width);
+        for r in 0..rows {
+            let f = self.full_row(r);
+            out.extend_from_slice(&v[f * width..(f + 1) * width]);
+        }
+        Cow::Owned(out)
+    }
+
+    /// The full `[M·N, width]` array with kept rows from `kept` and zeros elsewhere.
+    fn scatter(&self, kept: Vec<f32>, width: usize) -> Vec<f32> {
+        if *self == Self::ALL {
+            return kept;
+        }
+        let mut out = vec![0.0f32; kept.len() * self.stride];
+        for (r, row) in kept.chunks_exact(width).enumerate() {
+            let f = self.full_row(r);
+            out[f * width..(f + 1) * width].copy_from_slice(row);
+        }
+        out
+    }
+}
+
 /// Multi-head self-attention over short sequences, one op: `qkv: [M, B·L, 3E]` (queries,
 /// keys, values side by side, heads `H` of width `E / H` inside each), an additive bias
 /// `[B·L, L]` (causal and padding masks), dropout `p` on the attention weights with a
@@ -990,6 +1046,8 @@ pub fn dropout(x: &Tensor, p: f32, seed: u64) -> Result<Tensor> {
 struct Attention {
     heads: usize,
     len: usize,
+    /// The query tokens computed (the rows of the output).
+    queries: KeepRows,
     /// Dropout on the attention weights (`None`: off).
     dropout: Option<Dropout>,
 }
@@ -1019,20 +1077,36 @@ impl Attention {
         Ok((m, rows / l, e))
     }
 
-    /// Copies head `h`'s `[L, dh]` block of part `part` (0 q, 1 k, 2 v) out of one
-    /// segment's `[L, 3E]` rows.
-    fn gather(seg: &[f32], part: usize, h: usize, dh: usize, e: usize, out: &mut [f32]) {
-        for (row, o) in seg.chunks_exact(3 * e).zip(out.chunks_exact_mut(dh)) {
+    /// Query rows per segment.
+    fn kept_len(&self) -> usize {
+        self.len / self.queries.stride
+    }
+
+    /// Copies head `h`'s block of part `part` (0 q, 1 k, 2 v) out of one segment's
+    /// `[L, 3E]` rows: the query rows for the queries, every row for keys and values.
+    fn gather(&self, seg: &[f32], part: usize, h: usize, dh: usize, e: usize, out: &mut [f32]) {
+        let rows = seg.chunks_exact(3 * e);
+        let rows: Box<dyn Iterator<Item = &[f32]>> = if part == 0 {
+            Box::new(rows.skip(self.queries.offset).step_by(self.queries.stride))
+        } else {
+            Box::new(rows)
+        };
+        for (row, o) in rows.zip(out.chunks_exact_mut(dh)) {
             o.copy_from_slice(&row[part * e + h * dh..part * e + (h + 1) * dh]);
         }
     }
 
-    /// Attention weights `P = softmax(Q Kᵀ / √dh + bias)` of one segment and head, `[L, L]`.
+    /// Attention weights `P = softmax(Q Kᵀ / √dh + bias)` of one segment and head, `[Lq, L]`
+    /// (the query rows).
     fn weights(&self, q: &[f32], k: &[f32], bias: &[f32], dh: usize, p: &mut [f32]) {
-        let l = self.len;
-        nn_kernels::matmul(p, q, Transpose::No, k, Transpose::Yes, l, dh, l, false);
+        let (l, lq) = (self.len, self.kept_len());
+        nn_kernels::matmul(p, q, Transpose::No, k, Transpose::Yes, lq, dh, l, false);
         let scale = 1.0 / (dh as f32).sqrt();
-        for (row, b) in p.chunks_exact_mut(l).zip(bias.chunks_exact(l)) {
+        let bias = bias
+            .chunks_exact(l)
+            .skip(self.queries.offset)
+            .step_by(self.queries.stride);
+        for (row, b) in p.chunks_exact_mut(l).zip(bias) {
             for (v, &bv) in row.iter_mut().zip(b) {
                 *v = *v * scale + bv;
             }
@@ -1045,23 +1119,24 @@ impl Attention {
         ((m * segments + s) * self.heads + h) * self.len * self.len
     }
 
-    /// The attention output `ctx: [M·segments·L, E]` of `qkv: [M·segments·L, 3E]`.
+    /// The attention output `ctx: [M·segments·Lq, E]` (the query rows) of
+    /// `qkv: [M·segments·L, 3E]`.
     fn forward_into(&self, qkv: &[f32], bias: &[f32], segments: usize, e: usize, ctx: &mut [f32]) {
         use rayon::prelude::*;
-        let (l, dh) = (self.len, e / self.heads);
-        ctx.par_chunks_mut(l * e)
+        let (l, lq, dh) = (self.len, self.kept_len(), e / self.heads);
+        ctx.par_chunks_mut(lq * e)
             .enumerate()
             .for_each(|(job, out)| {
                 let (mi, s) = (job / segments, job % segments);
                 let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
                 let b = &bias[s * l * l..(s + 1) * l * l];
                 let (mut q, mut k, mut v) =
-                    (vec![0.0; l * dh], vec![0.0; l * dh], vec![0.0; l * dh]);
-                let (mut p, mut o) = (vec![0.0; l * l], vec![0.0; l * dh]);
+                    (vec![0.0; lq * dh], vec![0.0; l * dh], vec![0.0; l * dh]);
+                let (mut p, mut o) = (vec![0.0; lq * l], vec![0.0; lq * dh]);
                 for h in 0..self.heads {
-                    Self::gather(seg, 0, h, dh, e, &mut q);
-                    Self::gather(seg, 1, h, dh, e, &mut k);
-                    Self::gather(seg, 2, h, dh, e, &mut v);
+                    self.gather(seg, 0, h, dh, e, &mut q);
+                    self.gather(seg, 1, h, dh, e, &mut k);
+                    self.gather(seg, 2, h, dh, e, &mut v);
                     self.weights(&q, &k, b, dh, &mut p);
                     self.drop(&mut p, self.weight_index(mi, s, h, segments));
                     nn_kernels::matmul(
@@ -1070,7 +1145,7 @@ impl Attention {
                         Transpose::No,
                         &v,
                         Transpose::No,
-                        l,
+                        lq,
                         l,
                         dh,
                         false,
@@ -1082,7 +1157,8 @@ impl Attention {
             });
     }
 
-    /// `∂qkv` (overwritten) of [`Attention::forward_into`] given `∂ctx`.
+    /// `∂qkv` of [`Attention::forward_into`] given `∂ctx` (the query rows), into `dqkv`
+    /// zeroed by the caller (the rows of queries not computed stay zero).
     fn backward_into(
         &self,
         qkv: &[f32],
@@ -1093,24 +1169,25 @@ impl Attention {
         dqkv: &mut [f32],
     ) {
         use rayon::prelude::*;
-        let (l, dh) = (self.len, e / self.heads);
+        let (l, lq, dh) = (self.len, self.kept_len(), e / self.heads);
         let scale = 1.0 / (dh as f32).sqrt();
         dqkv.par_chunks_mut(l * 3 * e)
             .enumerate()
             .for_each(|(job, out)| {
                 let (mi, s) = (job / segments, job % segments);
                 let seg = &qkv[job * l * 3 * e..(job + 1) * l * 3 * e];
-                let gseg = &g[job * l * e..(job + 1) * l * e];
+                let gseg = &g[job * lq * e..(job + 1) * lq * e];
                 let b = &bias[s * l * l..(s + 1) * l * l];
-                let buf = || vec![0.0f32; l * dh];
-                let (mut q, mut k, mut v, mut go) = (buf(), buf(), buf(), buf());
-                let (mut dq, mut dk, mut dv) = (buf(), buf(), buf());
+                let (query_rows, all_rows) = (|| vec![0.0f32; lq * dh], || vec![0.0f32; l * dh]);
+                let (mut q, mut go, mut dq) = (query_rows(), query_rows(), query_rows());
+                let (mut k, mut v, mut dk, mut dv) =
+                    (all_rows(), all_rows(), all_rows(), all_rows());
                 let (mut p, mut pd, mut dp) =
-                    (vec![0.0; l * l], vec![0.0; l * l], vec![0.0; l * l]);
+                    (vec![0.0; lq * l], vec![0.0; lq * l], vec![0.0; lq * l]);
                 for h in 0..self.heads {
-                    Self::gather(seg, 0, h, dh, e, &mut q);
-                    Self::gather(seg, 1, h, dh, e, &mut k);
-                    Self::gather(seg, 2, h, dh, e, &mut v);
+                    self.gather(seg, 0, h, dh, e, &mut q);
+                    self.gather(seg, 1, h, dh, e, &mut k);
+                    self.gather(seg, 2, h, dh, e, &mut v);
                     for (row, o) in gseg.chunks_exact(e).zip(go.chunks_exact_mut(dh)) {
                         o.copy_from_slice(&row[h * dh..(h + 1) * dh]);
                     }
@@ -1126,7 +1203,7 @@ impl Attention {
                         &go,
                         Transpose::No,
                         l,
-                        l,
+                        lq,
                         dh,
                         false,
                     );
@@ -1136,7 +1213,7 @@ impl Attention {
                         Transpose::No,
                         &v,
                         Transpose::Yes,
-                        l,
+                        lq,
                         dh,
                         l,
                         false,
@@ -1155,7 +1232,7 @@ impl Attention {
                         Transpose::No,
                         &k,
                         Transpose::No,
-                        l,
+                        lq,
                         l,
                         dh,
                         false,
@@ -1167,11 +1244,16 @@ impl Attention {
                         &q,
                         Transpose::No,
                         l,
-                        l,
+                        lq,
                         dh,
                         false,
                     );
-                    for (part, src) in [(0, &dq), (1, &dk), (2, &dv)] {
+                    let (stride, offset) = (self.queries.stride, self.queries.offset);
+                    let query_rows = out.chunks_exact_mut(3 * e).skip(offset).step_by(stride);
+                    for (row, r) in query_rows.zip(dq.chunks_exact(dh)) {
+                        row[h * dh..(h + 1) * dh].copy_from_slice(r);
+                    }
+                    for (part, src) in [(1, &dk), (2, &dv)] {
                         for (row, r) in out.chunks_exact_mut(3 * e).zip(src.chunks_exact(dh)) {
                             row[part * e + h * dh..part * e + (h + 1) * dh].copy_from_slice(r);
                         }
@@ -1180,11 +1262,16 @@ impl Attention {
             });
     }
 
-    /// Applies the dropout mask of block `base` to `p` in place.
+    /// Applies the dropout mask of block `base` to the query rows `p: [Lq, L]` in place,
+    /// each row masked as its row of the full `[L, L]` weights.
     fn drop(&self, p: &mut [f32], base: usize) {
         if let Some(d) = &self.dropout {
-            for (i, v) in p.iter_mut().enumerate() {
-                *v *= d.factor(base + i);
+            let l = self.len;
+            for (r, row) in p.chunks_exact_mut(l).enumerate() {
+                let row_base = base + self.queries.full_row(r) * l;
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v *= d.factor(row_base + j);
+                }
             }
         }
     }
@@ -1205,10 +1292,10 @@ impl CustomOp2 for Attention {
         let (m, segments, e) = self.dims(ql, bl)?;
         let qkv = f32_slice(qs, ql, self.name())?;
         let bias = f32_slice(bs, bl, self.name())?;
-        let l = self.len;
-        let mut ctx = vec![0.0f32; m * segments * l * e];
+        let lq = self.kept_len();
+        let mut ctx = vec![0.0f32; m * segments * lq * e];
         self.forward_into(qkv, bias, segments, e, &mut ctx);
-        Ok((CpuStorage::F32(ctx), Shape::from((m, segments * l, e))))
+        Ok((CpuStorage::F32(ctx), Shape::from((m, segments * lq, e))))
     }
 
     fn bwd(
@@ -1221,6 +1308,7 @@ impl CustomOp2 for Attention {
         let op = AttentionGrad(Attention {
             heads: self.heads,
             len: self.len,
+            queries: self.queries,
             dropout: self.dropout.as_ref().map(Dropout::new_like),
         });
         let d = qkv.apply_op3_no_bwd(bias, &grad.contiguous()?, &op)?;
@@ -1247,7 +1335,7 @@ impl CustomOp3 for AttentionGrad {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let a = &self.0;
         let (m, segments, e) = a.dims(ql, bl)?;
-        if gl.dims() != [m, segments * a.len, e] {
+        if gl.dims() != [m, segments * a.kept_len(), e] {
             candle_core::bail!("attention grad: gradient shape {:?}", gl.dims());
         }
         let qkv = f32_slice(qs, ql, self.name())?;
@@ -1278,6 +1366,7 @@ pub fn attention(
         Attention {
             heads,
             len,
+            queries: KeepRows::ALL,
             dropout,
         },
     )?)

@@ -22,7 +22,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::fused::{BlockPool, BlockShape};
+use crate::fused::{transformer_block, BlockPool, BlockShape, KeepRows};
 use crate::neural::{
     masked_mean, masked_weighted_mean, BatchTensors, MemberNet, NetOutput, NeuralRewardModel,
 };
@@ -291,7 +291,10 @@ impl MemberNet for TransformerNet {
         let bias = causal_padding_bias(&mask, b, t, dev)?;
         let heads = c.heads;
         let tt = 2 * t;
-        for blk in &self.blocks {
+        // Whether `x` holds only the second token of every step (the fused last block
+        // computes no other, the head reads no other).
+        let mut second_tokens_only = false;
+        for (l, blk) in self.blocks.iter().enumerate() {
             if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
                 // The seeds the composed path below would draw, in its order.
                 let seeds = rng.as_deref_mut().map(|r| {
@@ -311,7 +314,17 @@ impl MemberNet for TransformerNet {
                 };
                 let params = blk.flat_params(m, &shape)?;
                 let drop = seeds.map(|s| (p, s));
-                x = crate::fused::transformer_block(&x, &params, &bias, shape, drop, &self.pool)?;
+                second_tokens_only = l + 1 == self.blocks.len();
+                let keep = if second_tokens_only {
+                    KeepRows {
+                        stride: 2,
+                        offset: 1,
+                    }
+                } else {
+                    KeepRows::ALL
+                };
+                let pool = &self.pool;
+                x = transformer_block(&x, &params, &bias, (shape, keep), drop, pool)?;
                 continue;
             }
             let h = blk.ln1.forward(&x)?;
@@ -329,10 +342,13 @@ impl MemberNet for TransformerNet {
         }
         let x = self.ln_out.forward(&x)?;
         // The second token of every step.
-        let hidden = x
-            .reshape((m, b, t, 2, e))?
-            .narrow(3, 1, 1)?
-            .reshape((m, n, e))?;
+        let hidden = if second_tokens_only {
+            x
+        } else {
+            x.reshape((m, b, t, 2, e))?
+                .narrow(3, 1, 1)?
+                .reshape((m, n, e))?
+        };
         let (rewards, scores) = match &self.head {
             Head::Attention(proj) => {
                 let d = c.pref_attn_dim;
@@ -478,13 +494,19 @@ mod tests {
             len: tt,
             eps: blk.ln1.parts().2 as f32,
         };
-        for p in [0.0, 0.25] {
+        // Every token, and the second of every pair only (the PT's last block), which must
+        // equal those rows of the whole block's output, gradients and dropout masks included.
+        let second = KeepRows {
+            stride: 2,
+            offset: 1,
+        };
+        for (p, keep) in [(0.0, KeepRows::ALL), (0.25, KeepRows::ALL), (0.25, second)] {
             let seeds = [11, 12, 13];
             let fused = || {
                 let params = blk.flat_params(m, &shape).unwrap();
                 let drop = Some((p, seeds));
                 let pool = Arc::default();
-                crate::fused::transformer_block(x.as_tensor(), &params, &bias, shape, drop, &pool)
+                transformer_block(x.as_tensor(), &params, &bias, (shape, keep), drop, &pool)
                     .unwrap()
             };
             let chain = || {
@@ -500,7 +522,13 @@ mod tests {
                     .ff_out
                     .forward(&blk.ff_in.forward_gelu(&h).unwrap())
                     .unwrap();
-                crate::fused::residual_dropout(&y1, &f, p, seeds[2]).unwrap()
+                let y = crate::fused::residual_dropout(&y1, &f, p, seeds[2]).unwrap();
+                if keep == KeepRows::ALL {
+                    y
+                } else {
+                    let y = y.reshape((m, b, t, 2, e)).unwrap();
+                    y.narrow(3, 1, 1).unwrap().reshape((m, b * t, e)).unwrap()
+                }
             };
             check_against_composition(
                 &fused,

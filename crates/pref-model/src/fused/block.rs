@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor};
 
 use super::{
     affine, affine_grad_input, affine_grad_params, f32_slice, ln_rows, ln_rows_backward, Attention,
-    Dropout,
+    Dropout, KeepRows,
 };
 use crate::error::Result;
 use crate::nn::{gelu_derivative, gelu_value};
@@ -77,16 +77,18 @@ impl BlockShape {
         out
     }
 
-    fn attention(&self, dropout: Option<&Dropout>) -> Attention {
+    fn attention(&self, dropout: Option<&Dropout>, queries: KeepRows) -> Attention {
         Attention {
             heads: self.heads,
             len: self.len,
+            queries,
             dropout: dropout.map(Dropout::new_like),
         }
     }
 }
 
-/// The activations one forward pass keeps for its backward pass (each `[M·N, ·]`).
+/// The activations one forward pass keeps for its backward pass: `h1` and `qkv` of every
+/// token (`[M·N, ·]`), the rest of the kept ones (`[M·K, ·]`).
 #[derive(Default)]
 struct Saved {
     h1: Vec<f32>,
@@ -99,17 +101,17 @@ struct Saved {
 }
 
 impl Saved {
-    /// Buffers for `rows` tokens, reusing `self`'s when they fit.
-    fn resize(&mut self, rows: usize, s: &BlockShape) {
+    /// Buffers for `rows` tokens of which `kept` are kept, reusing `self`'s when they fit.
+    fn resize(&mut self, rows: usize, kept: usize, s: &BlockShape) {
         let (e, f) = (s.width, s.ff);
         for (v, n) in [
             (&mut self.h1, rows * e),
             (&mut self.qkv, rows * 3 * e),
-            (&mut self.ctx, rows * e),
-            (&mut self.y1, rows * e),
-            (&mut self.h2, rows * e),
-            (&mut self.pre, rows * f),
-            (&mut self.u, rows * f),
+            (&mut self.ctx, kept * e),
+            (&mut self.y1, kept * e),
+            (&mut self.h2, kept * e),
+            (&mut self.pre, kept * f),
+            (&mut self.u, kept * f),
         ] {
             v.resize(n, 0.0);
         }
@@ -152,12 +154,23 @@ struct Dropouts {
     ff_out: Dropout,
 }
 
-/// `out = x + dropout(y)` (no dropout when `drop` is `None`).
-fn residual_into(x: &[f32], y: &[f32], drop: Option<&Dropout>, out: &mut [f32]) {
+/// `out = x + dropout(y)` over the kept rows (`[M·K, width]`; no dropout when `drop` is
+/// `None`), each row masked as its row of the full layout.
+fn residual_into(
+    x: &[f32],
+    y: &[f32],
+    drop: Option<&Dropout>,
+    (keep, width): (KeepRows, usize),
+    out: &mut [f32],
+) {
     match drop {
         Some(d) => {
-            for (i, ((o, &a), &b)) in out.iter_mut().zip(x).zip(y).enumerate() {
-                *o = a + b * d.factor(i);
+            let rows = out.chunks_exact_mut(width).zip(x.chunks_exact(width));
+            for (r, ((o, xr), yr)) in rows.zip(y.chunks_exact(width)).enumerate() {
+                let base = keep.full_row(r) * width;
+                for (c, ((o, &a), &b)) in o.iter_mut().zip(xr).zip(yr).enumerate() {
+                    *o = a + b * d.factor(base + c);
+                }
             }
         }
         None => {
@@ -168,17 +181,21 @@ fn residual_into(x: &[f32], y: &[f32], drop: Option<&Dropout>, out: &mut [f32]) 
     }
 }
 
-/// `g ∘ mask` of a dropout in place.
-fn drop_grad(g: &mut [f32], drop: Option<&Dropout>) {
+/// `g ∘ mask` of a dropout in place over the kept rows (as in [`residual_into`]).
+fn drop_grad(g: &mut [f32], drop: Option<&Dropout>, (keep, width): (KeepRows, usize)) {
     if let Some(d) = drop {
-        for (i, v) in g.iter_mut().enumerate() {
-            *v *= d.factor(i);
+        for (r, row) in g.chunks_exact_mut(width).enumerate() {
+            let base = keep.full_row(r) * width;
+            for (c, v) in row.iter_mut().enumerate() {
+                *v *= d.factor(base + c);
+            }
         }
     }
 }
 
 struct BlockCall {
     shape: BlockShape,
+    keep: KeepRows,
     dropouts: Option<Dropouts>,
     pool: Arc<BlockPool>,
     saved: Arc<Mutex<Option<Saved>>>,
@@ -194,7 +211,8 @@ impl Drop for BlockCall {
 }
 
 impl BlockCall {
-    /// Checks `x: [M, N, E]`, `params: [M, P]`, `bias: [N, L]`; returns `(M, N)`.
+    /// Checks `x: [M, N, E]`, `params: [M, P]`, `bias: [N, L]` and the kept rows; returns
+    /// `(M, N)`.
     fn dims(&self, x: &Layout, p: &Layout, b: &Layout) -> candle_core::Result<(usize, usize)> {
         let s = &self.shape;
         let &[m, n, e] = x.dims() else {
@@ -226,7 +244,20 @@ impl BlockCall {
                 b.dims()
             );
         }
+        let k = self.keep;
+        if k.stride == 0 || k.offset >= k.stride || !s.len.is_multiple_of(k.stride) {
+            candle_core::bail!(
+                "transformer block: kept rows {k:?} must have 0 <= offset < stride and a \
+                 stride dividing the segment length {}",
+                s.len
+            );
+        }
         Ok((m, n))
+    }
+
+    /// The output's dims: `[M, N / stride, E]`.
+    fn out_dims(&self, (m, n): (usize, usize)) -> [usize; 3] {
+        [m, n / self.keep.stride, self.shape.width]
     }
 
     fn drop_of(&self, pick: fn(&Dropouts) -> &Dropout) -> Option<&Dropout> {
@@ -254,9 +285,10 @@ impl CustomOp3 for BlockCall {
         let bias = f32_slice(bs, bl, self.name())?;
         let sh = &self.shape;
         let (e, f, np) = (sh.width, sh.ff, sh.params());
+        let (keep, nk) = (self.keep, n / self.keep.stride);
         let mut a = self.pool.take();
-        a.resize(m * n, sh);
-        let mut proj = vec![0.0f32; m * n * e];
+        a.resize(m * n, m * nk, sh);
+        let mut proj = vec![0.0f32; m * nk * e];
         for k in 0..m {
             let [g1, b1, wqkv, bqkv, ..] = sh.split(&params[k * np..(k + 1) * np]);
             let rows = k * n * e..(k + 1) * n * e;
@@ -268,18 +300,26 @@ impl CustomOp3 for BlockCall {
                 &mut a.qkv[k * n * 3 * e..(k + 1) * n * 3 * e],
             );
         }
-        let attention = sh.attention(self.drop_of(|d| &d.attention));
+        // Queries of the kept rows only, and from here on the kept rows only.
+        let attention = sh.attention(self.drop_of(|d| &d.attention), keep);
         attention.forward_into(&a.qkv, bias, n / sh.len, e, &mut a.ctx);
         for k in 0..m {
             let [_, _, _, _, wo, bo, ..] = sh.split(&params[k * np..(k + 1) * np]);
-            let rows = k * n * e..(k + 1) * n * e;
+            let rows = k * nk * e..(k + 1) * nk * e;
             affine(&a.ctx[rows.clone()], wo, bo, &mut proj[rows]);
         }
-        residual_into(x, &proj, self.drop_of(|d| &d.attn_out), &mut a.y1);
+        let xk = keep.gather(x, e);
+        residual_into(
+            &xk,
+            &proj,
+            self.drop_of(|d| &d.attn_out),
+            (keep, e),
+            &mut a.y1,
+        );
         for k in 0..m {
             let [_, _, _, _, _, _, g2, b2, win, bin, wout, bout] =
                 sh.split(&params[k * np..(k + 1) * np]);
-            let (rows, wide) = (k * n * e..(k + 1) * n * e, k * n * f..(k + 1) * n * f);
+            let (rows, wide) = (k * nk * e..(k + 1) * nk * e, k * nk * f..(k + 1) * nk * f);
             ln_rows(&a.y1[rows.clone()], g2, b2, sh.eps, &mut a.h2[rows.clone()]);
             affine(&a.h2[rows.clone()], win, bin, &mut a.pre[wide.clone()]);
             for (u, &v) in a.u[wide.clone()].iter_mut().zip(&a.pre[wide.clone()]) {
@@ -287,8 +327,8 @@ impl CustomOp3 for BlockCall {
             }
             affine(&a.u[wide], wout, bout, &mut proj[rows]);
         }
-        let mut y = vec![0.0f32; m * n * e];
-        residual_into(&a.y1, &proj, self.drop_of(|d| &d.ff_out), &mut y);
+        let mut y = vec![0.0f32; m * nk * e];
+        residual_into(&a.y1, &proj, self.drop_of(|d| &d.ff_out), (keep, e), &mut y);
         let previous = self
             .saved
             .lock()
@@ -297,7 +337,7 @@ impl CustomOp3 for BlockCall {
         if let Some(old) = previous {
             self.pool.give(old);
         }
-        Ok((CpuStorage::F32(y), xl.shape().clone()))
+        Ok((CpuStorage::F32(y), Shape::from_dims(&self.out_dims((m, n)))))
     }
 
     fn bwd(
@@ -320,7 +360,7 @@ impl CustomOp3 for BlockCall {
                 candle_core::bail!("transformer block: CPU tensors only");
             };
             let (m, n) = self.dims(xl, pl, bl)?;
-            if gl.dims() != xl.dims() {
+            if gl.dims() != self.out_dims((m, n)) {
                 candle_core::bail!("transformer block: gradient shape {:?}", gl.dims());
             }
             let saved = self.saved.lock().unwrap_or_else(|e| e.into_inner());
@@ -355,17 +395,18 @@ impl BlockCall {
     ) -> (Vec<f32>, Vec<f32>) {
         let sh = &self.shape;
         let (e, f, np) = (sh.width, sh.ff, sh.params());
+        let (keep, nk) = (self.keep, n / self.keep.stride);
         let mut dp = vec![0.0f32; m * np];
-        // Feed-forward branch: y = y1 + drop(u·Wout + bout), u = GELU(h2·Win + bin).
+        // Feed-forward branch (kept rows): y = y1 + drop(u·Wout + bout), u = GELU(h2·Win + bin).
         let mut d_branch = dy.to_vec();
-        drop_grad(&mut d_branch, self.drop_of(|d| &d.ff_out));
-        let mut d_wide = vec![0.0f32; m * n * f];
+        drop_grad(&mut d_branch, self.drop_of(|d| &d.ff_out), (keep, e));
+        let mut d_wide = vec![0.0f32; m * nk * f];
         let mut d_narrow = vec![0.0f32; m * n * e];
         let mut dy1 = dy.to_vec();
         for k in 0..m {
             let p = sh.split(&params[k * np..(k + 1) * np]);
             let mut g = sh.split_mut(&mut dp[k * np..(k + 1) * np]);
-            let (rows, wide) = (k * n * e..(k + 1) * n * e, k * n * f..(k + 1) * n * f);
+            let (rows, wide) = (k * nk * e..(k + 1) * nk * e, k * nk * f..(k + 1) * nk * f);
             let [.., g2, _, win, _, wout, _] = p;
             {
                 let (dwout, dbout) = split_pair(&mut g, 10);
@@ -391,28 +432,23 @@ impl BlockCall {
                 db2,
             );
         }
-        // Attention branch: y1 = x + drop(ctx·Wo + bo), ctx = attention(h1·Wqkv + bqkv).
+        // Attention branch: y1 = x + drop(ctx·Wo + bo), ctx = attention(h1·Wqkv + bqkv); the
+        // rows not kept get no gradient from the output, keys and values still one.
         d_branch.copy_from_slice(&dy1);
-        drop_grad(&mut d_branch, self.drop_of(|d| &d.attn_out));
-        let mut d_ctx = vec![0.0f32; m * n * e];
+        drop_grad(&mut d_branch, self.drop_of(|d| &d.attn_out), (keep, e));
+        let mut d_ctx = vec![0.0f32; m * nk * e];
         for k in 0..m {
             let p = sh.split(&params[k * np..(k + 1) * np]);
             let mut g = sh.split_mut(&mut dp[k * np..(k + 1) * np]);
-            let rows = k * n * e..(k + 1) * n * e;
+            let rows = k * nk * e..(k + 1) * nk * e;
             let (dwo, dbo) = split_pair(&mut g, 4);
             affine_grad_params(&a.ctx[rows.clone()], &d_branch[rows.clone()], dwo, dbo);
             affine_grad_input(&d_branch[rows.clone()], p[4], e, &mut d_ctx[rows]);
         }
         let mut d_qkv = vec![0.0f32; m * n * 3 * e];
-        sh.attention(self.drop_of(|d| &d.attention)).backward_into(
-            &a.qkv,
-            bias,
-            &d_ctx,
-            n / sh.len,
-            e,
-            &mut d_qkv,
-        );
-        let mut dx = dy1;
+        sh.attention(self.drop_of(|d| &d.attention), keep)
+            .backward_into(&a.qkv, bias, &d_ctx, n / sh.len, e, &mut d_qkv);
+        let mut dx = keep.scatter(dy1, e);
         for k in 0..m {
             let p = sh.split(&params[k * np..(k + 1) * np]);
             let mut g = sh.split_mut(&mut dp[k * np..(k + 1) * np]);
@@ -451,13 +487,14 @@ fn split_pair<'a>(g: &'a mut [&mut [f32]], i: usize) -> (&'a mut [f32], &'a mut 
 /// [`BlockShape::part_lengths`]' order, additive attention bias `bias: [N, len]` (no
 /// gradient): `y = y1 + drop(FF(LN2(y1)))`, `y1 = x + drop(Attn(LN1(x)))`, GELU-tanh
 /// feed-forward, dropout `p` with hashed masks from the three `seeds` (attention weights,
-/// attention output, feed-forward output), or none (`dropout = None`). One op, forward and
-/// backward, buffers from `pool` (CPU, f32).
+/// attention output, feed-forward output), or none (`dropout = None`). Only the `keep` rows
+/// of `y` are computed and returned (`[M, N / stride, E]`; [`KeepRows::ALL`] for all). One
+/// op, forward and backward, buffers from `pool` (CPU, f32).
 pub fn transformer_block(
     x: &Tensor,
     params: &Tensor,
     bias: &Tensor,
-    shape: BlockShape,
+    (shape, keep): (BlockShape, KeepRows),
     dropout: Option<(f32, [u64; 3])>,
     pool: &Arc<BlockPool>,
 ) -> Result<Tensor> {
@@ -470,6 +507,7 @@ pub fn transformer_block(
         });
     let call = BlockCall {
         shape,
+        keep,
         dropouts,
         pool: pool.clone(),
         saved: Arc::default(),
