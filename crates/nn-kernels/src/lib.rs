@@ -27,11 +27,13 @@
 #![warn(missing_docs)]
 
 pub mod adam;
+pub mod denormals;
 pub mod linalg;
 pub mod mlp;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig, AdamState};
+pub use denormals::{denormals_flushed, flush_denormals, FlushDenormals};
 pub use linalg::{matmul, matmul_threads, measure_sgemm_gflops, Transpose};
 pub use mlp::{MlpShape, MlpWorkspace, StackedMlp};
 pub use rng::SplitMix64;

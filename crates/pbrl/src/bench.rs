@@ -234,10 +234,12 @@ fn candle_elementwise_threads() -> usize {
 }
 
 /// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
-/// parallelism from the pool they run in).
+/// parallelism from the pool they run in), each flushing denormals as training does on its
+/// own thread.
 fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
+        .start_handler(|_| nn_kernels::flush_denormals())
         .build()?;
     Ok(pool.install(f))
 }

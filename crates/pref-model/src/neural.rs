@@ -697,6 +697,9 @@ impl<N: MemberNet> NeuralRewardModel<N> {
         labels: &PreferenceSet,
         explicit: Option<&[Vec<f32>]>,
     ) -> Result<FitReport> {
+        // Denormal weights and gradients otherwise slow a long fit down by half (see
+        // nn_kernels::denormals); this thread flushes them for the fit's duration.
+        let _flush = nn_kernels::FlushDenormals::new();
         let n = labels.len();
         if n == 0 {
             return Ok(FitReport {

@@ -53,6 +53,7 @@ pub fn relabel_rewards(
     dataset: &OfflineDataset,
     config: &RelabelConfig,
 ) -> Result<Vec<f32>> {
+    let _flush = nn_kernels::FlushDenormals::new();
     let length = match config.window {
         RelabelWindow::Blocks { length } | RelabelWindow::Sliding { length } => length,
     };
