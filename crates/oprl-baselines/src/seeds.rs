@@ -16,6 +16,12 @@ pub fn derive(seed: u64, index: u64) -> u64 {
 
 /// Runs `f(i)` for `i in 0..n` on up to `threads` worker threads (0: one per core) and
 /// returns the results in index order.
+///
+/// With several workers each runs inside a rayon pool of its own single thread, which
+/// flushes denormals: the parallel loops inside the fused ops then stay on the worker's
+/// core, one single-threaded learner per core, instead of queueing on rayon's shared global
+/// pool from every worker at once. One worker runs on the calling setup (the global pool,
+/// both cores for large products).
 pub fn parallel_map<T, F>(n: usize, threads: usize, f: F) -> crate::Result<Vec<T>>
 where
     T: Send,
@@ -30,24 +36,37 @@ where
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<crate::Result<T>>>> =
         (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    let work = || loop {
+        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        if i >= n {
+            break;
+        }
+        let r = f(i);
+        if let Ok(mut slot) = slots[i].lock() {
+            *slot = Some(r);
+        }
+    };
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|_| {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    if i >= n {
-                        break;
+                scope.spawn(|| -> crate::Result<()> {
+                    if threads == 1 {
+                        work();
+                        return Ok(());
                     }
-                    let r = f(i);
-                    if let Ok(mut slot) = slots[i].lock() {
-                        *slot = Some(r);
-                    }
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(1)
+                        .start_handler(|_| nn_kernels::flush_denormals())
+                        .build()
+                        .map_err(|e| crate::Error::Worker(format!("worker thread pool: {e}")))?;
+                    pool.install(work);
+                    Ok(())
                 })
             })
             .collect();
         for h in handles {
             h.join()
-                .map_err(|_| crate::Error::Worker("a worker panicked".into()))?;
+                .map_err(|_| crate::Error::Worker("a worker panicked".into()))??;
         }
         Ok::<(), crate::Error>(())
     })?;
