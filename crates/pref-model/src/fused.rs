@@ -1010,6 +1010,11 @@ impl KeepRows {
         r * self.stride + self.offset
     }
 
+    /// The kept items of `rows` (one segment's or one layout's rows, in order).
+    fn select<I: Iterator>(&self, rows: I) -> std::iter::StepBy<std::iter::Skip<I>> {
+        rows.skip(self.offset).step_by(self.stride)
+    }
+
     /// The kept rows of `v: [M·N, width]`, borrowed when every row is kept.
     fn gather<'a>(&self, v: &'a [f32], width: usize) -> Cow<'a, [f32]> {
         if *self == Self::ALL {
@@ -1086,10 +1091,10 @@ impl Attention {
     /// `[L, 3E]` rows: the query rows for the queries, every row for keys and values.
     fn gather(&self, seg: &[f32], part: usize, h: usize, dh: usize, e: usize, out: &mut [f32]) {
         let rows = seg.chunks_exact(3 * e);
-        let rows: Box<dyn Iterator<Item = &[f32]>> = if part == 0 {
-            Box::new(rows.skip(self.queries.offset).step_by(self.queries.stride))
+        let rows = if part == 0 {
+            self.queries.select(rows)
         } else {
-            Box::new(rows)
+            KeepRows::ALL.select(rows)
         };
         for (row, o) in rows.zip(out.chunks_exact_mut(dh)) {
             o.copy_from_slice(&row[part * e + h * dh..part * e + (h + 1) * dh]);
@@ -1102,10 +1107,7 @@ impl Attention {
         let (l, lq) = (self.len, self.kept_len());
         nn_kernels::matmul(p, q, Transpose::No, k, Transpose::Yes, lq, dh, l, false);
         let scale = 1.0 / (dh as f32).sqrt();
-        let bias = bias
-            .chunks_exact(l)
-            .skip(self.queries.offset)
-            .step_by(self.queries.stride);
+        let bias = self.queries.select(bias.chunks_exact(l));
         for (row, b) in p.chunks_exact_mut(l).zip(bias) {
             for (v, &bv) in row.iter_mut().zip(b) {
                 *v = *v * scale + bv;
@@ -1248,8 +1250,7 @@ impl Attention {
                         dh,
                         false,
                     );
-                    let (stride, offset) = (self.queries.stride, self.queries.offset);
-                    let query_rows = out.chunks_exact_mut(3 * e).skip(offset).step_by(stride);
+                    let query_rows = self.queries.select(out.chunks_exact_mut(3 * e));
                     for (row, r) in query_rows.zip(dq.chunks_exact(dh)) {
                         row[h * dh..(h + 1) * dh].copy_from_slice(r);
                     }
