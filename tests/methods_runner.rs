@@ -43,6 +43,7 @@ fn a_tiny_cell_runs_end_to_end_and_writes_its_run_directory() {
             task: Task::parse("maze-umaze").unwrap(),
             seed: 3,
             scale: Scale::Tiny,
+            overrides: Default::default(),
         };
         let t = Instant::now();
         let run_dir = dir.path().join(spec.id());
@@ -76,6 +77,7 @@ fn sweep() -> SweepSpec {
         tasks: vec![Task::parse("maze-umaze").unwrap()],
         seeds: vec![0, 1],
         scale: Scale::Tiny,
+        overrides: Default::default(),
     }
 }
 

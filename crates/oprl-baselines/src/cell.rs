@@ -24,8 +24,9 @@ use query_strategy::{
 
 use crate::error::{Error, Result};
 use crate::method::{MethodConfig, QuerySpec, RewardSpec};
+use crate::scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 use crate::seeds::derive;
-use crate::task::{Scale, Task};
+use crate::task::Task;
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -39,9 +40,17 @@ pub struct CellSpec {
     pub seed: u64,
     /// The scale.
     pub scale: Scale,
+    /// Changes to the scale's settings (absent: none).
+    #[serde(default, skip_serializing_if = "SettingsOverride::is_empty")]
+    pub overrides: SettingsOverride,
 }
 
 impl CellSpec {
+    /// The settings the cell runs with: its scale's, with its overrides, checked.
+    pub fn settings(&self) -> Result<ScaleSettings> {
+        self.scale.settings().with(&self.overrides)
+    }
+
     /// A file-name-safe id, `<method>__<task>__s<seed>`.
     pub fn id(&self) -> String {
         format!("{}__{}__s{}", self.method.name, self.task.name(), self.seed)
@@ -161,10 +170,10 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             problem: "learn_reward needs a learned reward".into(),
         });
     };
-    let settings = spec.scale.settings();
+    let settings = spec.settings()?;
     let task = spec.task;
-    let seg = task.segment_length();
-    let mut pool = dataset.windows(seg, seg / 2);
+    let seg = settings.segment_length;
+    let mut pool = dataset.windows(seg, settings.stride());
     if let Some(max) = settings.max_pool {
         if pool.len() > max {
             let mut rng = rand::rngs::StdRng::seed_from_u64(derive(spec.seed, 4));
@@ -183,7 +192,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             aggregate: relabel,
             train: TrainConfig {
                 steps: settings.retrain.steps(1).unwrap_or(100),
-                batch_pairs: 16,
+                batch_pairs: settings.batch_pairs,
                 ..TrainConfig::default()
             },
         },
@@ -248,7 +257,10 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         &model,
         dataset,
         &RelabelConfig {
-            window: RelabelWindow::Blocks { length: seg },
+            window: match settings.relabel {
+                RelabelMode::Blocks => RelabelWindow::Blocks { length: seg },
+                RelabelMode::Sliding => RelabelWindow::Sliding { length: seg },
+            },
             chunk: 256,
         },
     )?;
@@ -294,7 +306,7 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     spec.method.validate()?;
     let start = Instant::now();
-    let settings = spec.scale.settings();
+    let settings = spec.settings()?;
     if let Some(d) = dir {
         std::fs::create_dir_all(d).map_err(|e| Error::Config {
             config: "run",
@@ -305,7 +317,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let (dataset, data_success_rate) = spec.task.dataset(spec.scale)?;
+    let (dataset, data_success_rate) = spec.task.dataset(&settings)?;
     timings.datagen = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -323,6 +335,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         hidden: settings.iql_hidden.clone(),
         steps: settings.iql_steps,
         seed: derive(spec.seed, 3),
+        normalize_observations: settings.iql_normalize_observations,
         ..spec.task.iql()
     };
     let source = match &learned {

@@ -15,6 +15,7 @@
 //!     task: Task::parse("maze-umaze")?,
 //!     seed: 0,
 //!     scale: Scale::Tiny, // a smoke test: about a second, scores mean nothing
+//!     overrides: Default::default(), // every knob as the scale sets it
 //! };
 //! let result = run_cell(&spec, None)?;
 //! assert_eq!(result.reward.map(|r| r.labels), Some(10));
@@ -26,6 +27,7 @@ pub mod cell;
 pub mod chain;
 pub mod error;
 pub mod method;
+pub mod scale;
 pub mod seeds;
 pub mod stats;
 pub mod sweep;
@@ -41,6 +43,7 @@ pub use chain::{
 };
 pub use error::{Error, Result};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
+pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};
 pub use sweep::{cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepSpec};
-pub use task::{Scale, ScaleSettings, Task, TaskEnv, METAWORLD_TASKS};
+pub use task::{Task, TaskEnv, METAWORLD_TASKS};

@@ -11,8 +11,9 @@ use serde::{Deserialize, Serialize};
 use crate::cell::{run_cell, CellResult, CellSpec};
 use crate::error::{Error, Result};
 use crate::method::MethodConfig;
+use crate::scale::{Scale, SettingsOverride};
 use crate::seeds::parallel_map;
-use crate::task::{Scale, Task};
+use crate::task::Task;
 
 /// Methods × tasks × seeds at one scale.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,6 +26,9 @@ pub struct SweepSpec {
     pub seeds: Vec<u64>,
     /// Scale.
     pub scale: Scale,
+    /// Changes to the scale's settings, the same for every cell.
+    #[serde(default, skip_serializing_if = "SettingsOverride::is_empty")]
+    pub overrides: SettingsOverride,
 }
 
 impl SweepSpec {
@@ -39,6 +43,7 @@ impl SweepSpec {
                         task,
                         seed,
                         scale: self.scale,
+                        overrides: self.overrides.clone(),
                     });
                 }
             }

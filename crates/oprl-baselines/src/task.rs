@@ -1,17 +1,15 @@
-//! Benchmark tasks and the two declared scales of every protocol.
+//! Benchmark tasks: their environments, datasets, horizons and IQL presets.
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use crate::error::{Error, Result};
+use crate::scale::ScaleSettings;
 use datasets::OfflineDataset;
 use envs::sim::{MetaWorldDatagenConfig, SimEnv};
 use envs::{BoxSpace, Env, MazeConfig, MazeDatagenConfig, MazeLayout, MazeStart, PointMaze, Step};
 use offline_rl::IqlConfig;
-use pref_model::TransformerConfig;
-use query_strategy::RetrainSchedule;
-
-use crate::error::{Error, Result};
 
 /// The 50 Meta-World MT1 tasks (`-v3`: the names current Meta-World gives the paper's `-v2`
 /// tasks).
@@ -221,8 +219,8 @@ impl Task {
     /// The dataset and the success rate of its episodes (seed 0: every method and seed of a
     /// sweep shares the data). Meta-World data is generated through the bridge once and
     /// cached under the pbrl cache directory, keyed by its recipe.
-    pub fn dataset(self, scale: Scale) -> Result<(OfflineDataset, f64)> {
-        let episodes = scale.settings().dataset_episodes;
+    pub fn dataset(self, settings: &ScaleSettings) -> Result<(OfflineDataset, f64)> {
+        let episodes = settings.dataset_episodes;
         match self {
             Task::Maze(layout) => {
                 let g = envs::generate_maze_dataset(&MazeDatagenConfig {
@@ -240,6 +238,7 @@ impl Task {
                 let cfg = MetaWorldDatagenConfig {
                     task: METAWORLD_TASKS[i].into(),
                     episodes,
+                    noise_levels: settings.metaworld_noise.clone(),
                     ..MetaWorldDatagenConfig::default()
                 };
                 metaworld_dataset(&cfg)
@@ -253,13 +252,6 @@ impl Task {
             Task::Maze(l) => l.episode_steps(),
             Task::MetaWorld(_) => 500,
         }
-    }
-
-    /// Query segment length: 25 steps (of the maze's 100–250, of Meta-World's 500). The
-    /// paper does not state its default (Fig. 8/9 vary it to 100 and 200); 25 keeps the
-    /// Preference Transformer's cost on a CPU at the point maze's.
-    pub fn segment_length(self) -> usize {
-        25
     }
 
     /// The IQL preset.
@@ -316,127 +308,4 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
     .and_then(|_| std::fs::rename(&tmp, &meta))
     .map_err(io)?;
     Ok((g.dataset, g.success_rate))
-}
-
-/// A protocol's scale: the paper's, or one that fits a 2-core CPU (always printed with it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Scale {
-    /// Reduced steps, networks and seeds.
-    #[default]
-    Cpu,
-    /// The paper's settings (1M IQL steps, PT 256-d, 5 seeds).
-    Paper,
-    /// A smoke-test scale that runs a cell in about a second (tests, quick checks); its
-    /// scores mean nothing.
-    Tiny,
-}
-
-/// What a scale sets.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScaleSettings {
-    /// Episodes of generated data.
-    pub dataset_episodes: usize,
-    /// IQL gradient steps.
-    pub iql_steps: u64,
-    /// IQL hidden widths.
-    pub iql_hidden: Vec<usize>,
-    /// Evaluation episodes (final and along the curve).
-    pub eval_episodes: usize,
-    /// IQL steps between curve evaluations.
-    pub eval_every: u64,
-    /// Seeds per cell of a table.
-    pub seeds: usize,
-    /// The Preference Transformer's size.
-    pub reward_net: TransformerConfig,
-    /// Reward-model training per label.
-    pub retrain: RetrainSchedule,
-    /// Steps of each OPRL member fit.
-    pub oprl_fit_steps: usize,
-    /// Candidate segments the queries choose from (a seeded uniform subsample of the
-    /// dataset's windows; None: all of them). Bounds the cost of VD's reward inference.
-    pub max_pool: Option<usize>,
-}
-
-impl Scale {
-    /// Name for report headers.
-    pub fn name(self) -> &'static str {
-        match self {
-            Scale::Cpu => "cpu",
-            Scale::Paper => "paper",
-            Scale::Tiny => "tiny",
-        }
-    }
-
-    /// The settings.
-    pub fn settings(self) -> ScaleSettings {
-        match self {
-            Scale::Cpu => ScaleSettings {
-                dataset_episodes: 150,
-                iql_steps: 10_000,
-                iql_hidden: vec![64, 64],
-                eval_episodes: 20,
-                eval_every: 2500,
-                seeds: 3,
-                reward_net: TransformerConfig {
-                    embed_dim: 32,
-                    heads: 1,
-                    ff_dim: 64,
-                    pref_attn_dim: 32,
-                    ..TransformerConfig::cpu()
-                },
-                retrain: RetrainSchedule::PerLabel {
-                    steps_per_label: 10,
-                },
-                oprl_fit_steps: 50,
-                max_pool: Some(300),
-            },
-            Scale::Tiny => ScaleSettings {
-                dataset_episodes: 30,
-                iql_steps: 300,
-                iql_hidden: vec![16, 16],
-                eval_episodes: 4,
-                eval_every: 100,
-                seeds: 2,
-                reward_net: TransformerConfig {
-                    embed_dim: 8,
-                    heads: 1,
-                    ff_dim: 16,
-                    pref_attn_dim: 8,
-                    ..TransformerConfig::cpu()
-                },
-                retrain: RetrainSchedule::PerLabel { steps_per_label: 2 },
-                oprl_fit_steps: 3,
-                max_pool: Some(40),
-            },
-            Scale::Paper => ScaleSettings {
-                dataset_episodes: 1000,
-                iql_steps: 1_000_000,
-                iql_hidden: vec![256, 256],
-                eval_episodes: 100,
-                eval_every: 50_000,
-                seeds: 5,
-                reward_net: TransformerConfig::paper(),
-                retrain: RetrainSchedule::PAPER,
-                oprl_fit_steps: 10_000,
-                max_pool: None,
-            },
-        }
-    }
-}
-
-impl std::str::FromStr for Scale {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "cpu" => Ok(Scale::Cpu),
-            "paper" => Ok(Scale::Paper),
-            "tiny" => Ok(Scale::Tiny),
-            _ => Err(Error::Config {
-                config: "scale",
-                field: "name",
-                problem: format!("unknown scale `{s}`; expected cpu, paper or tiny"),
-            }),
-        }
-    }
 }

@@ -49,7 +49,10 @@ pub enum Command {
         out: Option<PathBuf>,
         /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny`.
         #[arg(long, default_value = "cpu")]
-        scale: String,
+        scale: oprl_baselines::Scale,
+        /// Changes to the scale's settings.
+        #[command(flatten)]
+        settings: SettingsArgs,
         /// Seeds per cell (the paper: 5).
         #[arg(long, default_value_t = 3)]
         seeds: u64,
@@ -264,6 +267,90 @@ impl ChainArgs {
     }
 }
 
+/// Changes to a scale's settings, shared by `run` and the sweeps: a JSON file of
+/// `SettingsOverride` fields, then the flags (which win). Every cell saves what it ran with.
+#[derive(Debug, Clone, Default, Args)]
+pub struct SettingsArgs {
+    /// JSON file of settings overrides (`{"iql_steps": 50000, "segment_length": 100}`;
+    /// unknown fields are rejected).
+    #[arg(long = "settings", value_name = "FILE")]
+    pub file: Option<PathBuf>,
+    /// Query segment length in steps (Fig. 8/9: 100 and 200).
+    #[arg(long)]
+    pub segment_length: Option<usize>,
+    /// Stride between candidate windows (default: half the segment length).
+    #[arg(long)]
+    pub window_stride: Option<usize>,
+    /// Candidate segments subsampled from the dataset's windows (0: all of them).
+    #[arg(long)]
+    pub pool: Option<usize>,
+    /// Reward-model training steps per label gathered.
+    #[arg(long)]
+    pub steps_per_label: Option<usize>,
+    /// Preference pairs per reward-model minibatch.
+    #[arg(long)]
+    pub batch_pairs: Option<usize>,
+    /// Relabelling window: `blocks` or `sliding` (the official PT's).
+    #[arg(long, value_parser = parse_relabel)]
+    pub relabel: Option<oprl_baselines::RelabelMode>,
+    /// IQL gradient steps.
+    #[arg(long)]
+    pub iql_steps: Option<u64>,
+    /// IQL hidden widths (comma-separated, e.g. 256,256).
+    #[arg(long, value_delimiter = ',')]
+    pub iql_hidden: Option<Vec<usize>>,
+    /// IQL standardises observations (true / false).
+    #[arg(long)]
+    pub normalize_observations: Option<bool>,
+    /// Evaluation episodes.
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
+    /// Episodes of generated data.
+    #[arg(long)]
+    pub dataset_episodes: Option<usize>,
+}
+
+fn parse_relabel(s: &str) -> Result<oprl_baselines::RelabelMode, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("expected `blocks` or `sliding`, found `{s}`"))
+}
+
+impl SettingsArgs {
+    /// The overrides: the file's, then the flags'.
+    pub fn overrides(&self) -> anyhow::Result<oprl_baselines::SettingsOverride> {
+        let mut o: oprl_baselines::SettingsOverride = match &self.file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading settings {}", path.display()))?;
+                serde_json::from_str(&text)
+                    .with_context(|| format!("parsing settings {}", path.display()))?
+            }
+            None => Default::default(),
+        };
+        macro_rules! flag {
+            ($($flag:ident => $field:ident),*) => {$(
+                if let Some(v) = &self.$flag {
+                    o.$field = Some(v.clone());
+                }
+            )*};
+        }
+        flag!(
+            segment_length => segment_length,
+            window_stride => window_stride,
+            pool => max_pool,
+            steps_per_label => steps_per_label,
+            batch_pairs => batch_pairs,
+            relabel => relabel,
+            iql_steps => iql_steps,
+            iql_hidden => iql_hidden,
+            normalize_observations => iql_normalize_observations,
+            eval_episodes => eval_episodes,
+            dataset_episodes => dataset_episodes
+        );
+        Ok(o)
+    }
+}
+
 /// Flags of the sweeps (`pbrl demo`, `ablate`, `queries`).
 #[derive(Debug, Args)]
 pub struct SweepArgs {
@@ -272,7 +359,10 @@ pub struct SweepArgs {
     pub out: Option<PathBuf>,
     /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny` (smoke test).
     #[arg(long, default_value = "cpu")]
-    pub scale: String,
+    pub scale: oprl_baselines::Scale,
+    /// Changes to the scale's settings.
+    #[command(flatten)]
+    pub settings: SettingsArgs,
     /// Seeds per cell.
     #[arg(long, default_value_t = 2)]
     pub seeds: u64,
@@ -422,9 +512,12 @@ pub struct RunArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Scale: `cpu` (reduced, stated in every report) or `paper`.
+    /// Scale: `cpu` (reduced, stated in every report), `paper` or `tiny`.
     #[arg(long, default_value = "cpu")]
-    pub scale: String,
+    pub scale: oprl_baselines::Scale,
+    /// Changes to the scale's settings.
+    #[command(flatten)]
+    pub settings: SettingsArgs,
     /// Parent directory of the run directory `<out>/<method>__<task>__s<seed>/`.
     #[arg(long, default_value = "results/runs")]
     pub out: PathBuf,
@@ -506,7 +599,9 @@ fn sweep(
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("results").join(command));
-    let scale: oprl_baselines::Scale = args.scale.parse()?;
+    let scale = args.scale;
+    let overrides = args.settings.overrides()?;
+    let settings = scale.settings().with(&overrides)?;
     let mut methods = if args.methods.is_empty() {
         default_methods
     } else {
@@ -532,12 +627,13 @@ fn sweep(
         tasks,
         seeds: (0..args.seeds).collect(),
         scale,
+        overrides,
     };
     one_thread_per_worker(args.workers);
     // Simulated tasks' data first, once each, every core generating (cells share it).
     for task in spec.tasks.iter().filter(|t| t.needs_simulator()) {
         let t = Instant::now();
-        let (data, success) = task.dataset(scale)?;
+        let (data, success) = task.dataset(&settings)?;
         eprintln!(
             "pbrl {command}: {} dataset ready: {} transitions, success rate {:.0}% ({:.0} s)",
             task.name(),
@@ -549,11 +645,16 @@ fn sweep(
     let started = Instant::now();
     let cells = spec.cells().len();
     eprintln!(
-        "pbrl {command}: {cells} cells ({} methods x {} tasks x {} seeds), scale {}, into {}",
+        "pbrl {command}: {cells} cells ({} methods x {} tasks x {} seeds), scale {}{}, into {}",
         spec.methods.len(),
         spec.tasks.len(),
         spec.seeds.len(),
         scale.name(),
+        if spec.overrides.is_empty() {
+            String::new()
+        } else {
+            format!(" with {}", spec.overrides.describe())
+        },
         out.display()
     );
     let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
@@ -567,7 +668,7 @@ fn sweep(
     })?;
     let table = format!(
         "{}\n{}",
-        report::score_table(&results, scale.name()),
+        report::score_table(&results, &report::scale_label(&results)),
         report::aggregate_table(&results)
     );
     std::fs::write(out.join("table.md"), &table)
@@ -586,17 +687,20 @@ fn run_one(args: &RunArgs) -> anyhow::Result<()> {
         method: oprl_baselines::MethodConfig::resolve(&args.method)?,
         task: oprl_baselines::Task::parse(&args.task)?,
         seed: args.seed,
-        scale: args.scale.parse()?,
+        scale: args.scale,
+        overrides: args.settings.overrides()?,
     };
+    spec.settings()?;
     let dir = args.out.join(spec.id());
     let r = oprl_baselines::run_cell(&spec, Some(&dir))?;
     println!(
-        "{} on {} (seed {}, scale {}): score {:.1}",
+        "{} on {} (seed {}, scale {}): score {:.1} (dataset success rate {:.1})",
         r.spec.method.name,
         r.spec.task.name(),
         r.spec.seed,
-        r.spec.scale.name(),
-        r.score
+        report::scale_label(std::slice::from_ref(&r)),
+        r.score,
+        100.0 * r.data_success_rate
     );
     if let Some(d) = &r.reward {
         println!(
@@ -647,6 +751,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             table,
             out,
             scale,
+            settings,
             seeds,
             workers,
         } => {
@@ -666,7 +771,8 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                     out.clone()
                         .unwrap_or_else(|| PathBuf::from(format!("results/table{table}"))),
                 ),
-                scale: scale.clone(),
+                scale: *scale,
+                settings: settings.clone(),
                 seeds: *seeds,
                 tasks,
                 methods: Vec::new(),
@@ -701,11 +807,11 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                 "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
                 dir.display()
             );
-            let scale = results[0].spec.scale.name();
+            let scale = report::scale_label(&results);
             if format == "latex" {
-                println!("{}", report::latex_table(&results, scale));
+                println!("{}", report::latex_table(&results, &scale));
             } else {
-                println!("{}", report::score_table(&results, scale));
+                println!("{}", report::score_table(&results, &scale));
                 println!("{}", report::aggregate_table(&results));
                 if let Some(t) = report::queries_table(&results) {
                     println!("{t}");

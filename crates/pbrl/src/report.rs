@@ -379,6 +379,27 @@ fn base_name(name: &str) -> &str {
     }
 }
 
+/// The scale the results ran at, for table headers: its name, the settings overrides when
+/// there are any, and every distinct one (in first-seen order) when the cells differ.
+pub fn scale_label(results: &[oprl_baselines::CellResult]) -> String {
+    let mut labels: Vec<String> = Vec::new();
+    for r in results {
+        let o = &r.spec.overrides;
+        let label = if o.is_empty() {
+            r.spec.scale.name().to_string()
+        } else {
+            format!("{} with {}", r.spec.scale.name(), o.describe())
+        };
+        if !labels.contains(&label) {
+            labels.push(label);
+        }
+    }
+    match labels.len() {
+        1 => labels.remove(0),
+        _ => format!("mixed: {}", labels.join("; ")),
+    }
+}
+
 /// Mean, sample standard deviation and standard error of `v`.
 fn mean_std_se(v: &[f64]) -> (f64, f64, f64) {
     let n = v.len() as f64;
@@ -576,6 +597,7 @@ mod tests {
                 task: Task::parse("maze-umaze").unwrap(),
                 seed,
                 scale: Scale::Cpu,
+                overrides: Default::default(),
             },
             score,
             mean_return: 0.0,

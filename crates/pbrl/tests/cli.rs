@@ -118,6 +118,81 @@ fn bad_flags_and_config_files_fail_with_a_clear_message() {
 }
 
 #[test]
+fn settings_overrides_are_checked_saved_and_shown() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().to_str().unwrap();
+    let file = tmp.path().join("settings.json");
+    std::fs::write(&file, r#"{ "iql_step": 5 }"#).unwrap();
+    let o = pbrl(&[
+        "run",
+        "--method",
+        "pt",
+        "--scale",
+        "tiny",
+        "--settings",
+        file.to_str().unwrap(),
+        "--out",
+        out,
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("settings.json") && err.contains("iql_step"),
+        "{err}"
+    );
+    let o = pbrl(&[
+        "run",
+        "--method",
+        "pt",
+        "--scale",
+        "tiny",
+        "--segment-length",
+        "1",
+        "--out",
+        out,
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("segment_length") && err.contains("found 1"),
+        "{err}"
+    );
+    let o = pbrl(&["run", "--method", "pt", "--scale", "huge"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("cpu, paper, tiny"),
+        "{err}"
+    );
+
+    // The file sets one knob, a flag another (and wins where both do); the run directory's
+    // config and result carry them, and the report names them in its header.
+    std::fs::write(&file, r#"{ "iql_steps": 50, "segment_length": 12 }"#).unwrap();
+    let o = pbrl(&[
+        "run",
+        "--method",
+        "pt",
+        "--scale",
+        "tiny",
+        "--settings",
+        file.to_str().unwrap(),
+        "--segment-length",
+        "10",
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let config =
+        std::fs::read_to_string(tmp.path().join("pt__maze-umaze__s0/config.json")).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&config).unwrap();
+    assert_eq!(config["overrides"]["iql_steps"], 50);
+    assert_eq!(config["overrides"]["segment_length"], 10);
+    let o = pbrl(&["report", "--dir", out]);
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("scale `tiny with iql_steps=50, segment_length=10`"),
+        "{table}"
+    );
+}
+
+#[test]
 fn help_texts_match_their_snapshots() {
     let o = pbrl(&["chain", "--help"]);
     insta::assert_snapshot!("chain_help", String::from_utf8(o.stdout).unwrap());

@@ -78,7 +78,7 @@ pub fn compare(
     }
     let task = Task::Maze(MazeLayout::Umaze);
     let scale = Scale::Cpu;
-    let dataset = task.dataset(scale)?.0;
+    let dataset = task.dataset(&scale.settings())?.0;
     let specs: Vec<CellSpec> = variants
         .iter()
         .flat_map(|m| {
@@ -87,6 +87,7 @@ pub fn compare(
                 task,
                 seed,
                 scale,
+                overrides: Default::default(),
             })
         })
         .collect();
