@@ -18,8 +18,9 @@ use pref_model::{
     RelabelWindow, TrainConfig, TransformerRewardModel,
 };
 use query_strategy::{
-    run_oprl, run_query_loop, DisagreementStrategy, OprideStrategy, OprlSchedule, QueryLoopConfig,
-    QueryStrategy, ScriptedTeacher, UniformStrategy,
+    run_oprl, run_query_loop, selection_diagnostics, DisagreementStrategy, OprideStrategy,
+    OprlSchedule, QueryLoopConfig, QueryStrategy, ScriptedTeacher, SelectionDiagnostics,
+    UniformStrategy,
 };
 
 use crate::error::{Error, Result};
@@ -80,6 +81,8 @@ pub struct LearnedReward {
     pub rewards: Vec<f32>,
     /// How well they match the truth.
     pub diagnostics: RewardDiagnostics,
+    /// What the queries were.
+    pub selection: SelectionDiagnostics,
     /// The labels gathered.
     pub labels: PreferenceSet,
     /// Seconds spent relabelling (the rest of the call is queries and training).
@@ -125,6 +128,9 @@ pub struct CellResult {
     pub data_success_rate: f64,
     /// Reward diagnostics (learned rewards only).
     pub reward: Option<RewardDiagnostics>,
+    /// Selection diagnostics (learned rewards only; absent in results of earlier versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<SelectionDiagnostics>,
     /// Score along IQL training.
     pub curve: Vec<CurvePoint>,
     /// Wall-time breakdown.
@@ -223,11 +229,20 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         )?;
         Ok(())
     };
+    // The weight sums of the items the strategy chose from (D_aug for OPRIDE, else the
+    // unweighted candidates), for the selection diagnostics.
+    let mut pool_weight_sums: Vec<f64> = pool.iter().map(|s| s.length as f64).collect();
     match queries {
         QuerySpec::Uniform => {
             run_loop(&mut UniformStrategy::unweighted(), &mut model, &mut labels)?
         }
-        QuerySpec::Opride(c) => run_loop(&mut OprideStrategy::new(c)?, &mut model, &mut labels)?,
+        QuerySpec::Opride(c) => {
+            let mut strategy = OprideStrategy::new(c)?;
+            run_loop(&mut strategy, &mut model, &mut labels)?;
+            if let Some(sums) = strategy.augmented_weight_sums(&pool) {
+                pool_weight_sums = sums;
+            }
+        }
         QuerySpec::Oprl { disagreement } => {
             model.set_training_steps(settings.oprl_fit_steps);
             let schedule = OprlSchedule {
@@ -277,9 +292,11 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         reward_correlation: pearson(&rewards, &truth),
         pair_accuracy,
     };
+    let selection = selection_diagnostics(&labels, pool.len(), &pool_weight_sums);
     Ok(LearnedReward {
         rewards,
         diagnostics,
+        selection,
         labels,
         relabel_seconds,
     })
@@ -383,6 +400,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         score: report.score,
         mean_return: report.mean_return,
         data_success_rate,
+        selection: learned.as_ref().map(|l| l.selection.clone()),
         reward: learned.map(|l| l.diagnostics),
         curve: hook.points,
         timings,

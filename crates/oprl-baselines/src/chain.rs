@@ -350,9 +350,11 @@ fn run_instance(config: &ChainExperimentConfig, index: usize) -> Result<Instance
                         scheme: weights,
                         per_segment: weightings,
                         pool_size: pool.len() * weightings,
+                        unweighted_copy: false,
                     }),
                     optimism: None,
                     value_difference: Some(VdForm::Eq9),
+                    centred: false,
                 })?;
                 let mut model = LinearEnsemble::new(
                     LinearEnsembleConfig {

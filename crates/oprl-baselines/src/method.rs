@@ -58,8 +58,20 @@ pub struct MethodConfig {
     pub reward: RewardSpec,
 }
 
-const BUILT_IN: [(&str, &str); 7] = [
+const BUILT_IN: [(&str, &str); 10] = [
     ("opride", include_str!("../methods/opride.json")),
+    (
+        "opride-centred",
+        include_str!("../methods/opride-centred.json"),
+    ),
+    (
+        "opride-centred-unweighted",
+        include_str!("../methods/opride-centred-unweighted.json"),
+    ),
+    (
+        "opride-centred-bernoulli",
+        include_str!("../methods/opride-centred-bernoulli.json"),
+    ),
     ("pt-ob", include_str!("../methods/pt-ob.json")),
     ("pt-ob-vd", include_str!("../methods/pt-ob-vd.json")),
     ("oprl", include_str!("../methods/oprl.json")),
@@ -199,7 +211,7 @@ mod tests {
     #[test]
     fn built_in_methods_parse_round_trip_and_validate() {
         let all = MethodConfig::built_in().unwrap();
-        assert_eq!(all.len(), 7);
+        assert_eq!(all.len(), 10);
         for m in &all {
             let back: MethodConfig =
                 serde_json::from_str(&serde_json::to_string(m).unwrap()).unwrap();

@@ -453,7 +453,7 @@ pub fn opride_selection(members: usize) -> anyhow::Result<String> {
         .iter()
         .map(|(b, _)| bases.binary_search(b).unwrap_or(0))
         .collect();
-    let values = selection_values(rewards, batch.steps, &rows, &aug, &pool, Some(0.1));
+    let values = selection_values(rewards, batch.steps, &rows, &aug, &pool, Some(0.1), false);
     let choice = value_difference_select(&values, VdForm::Eq9, |a, b| a == b);
     let selection = t.elapsed().as_secs_f64();
     anyhow::ensure!(choice.is_some(), "VD found no pair");

@@ -27,7 +27,8 @@ pub enum Command {
     /// The whole comparison on the native point maze (no Python): every built-in method,
     /// a few seeds, CPU scale; prints the table. Resumable: re-running skips finished cells.
     Demo(SweepArgs),
-    /// The modular ablation (Fig. 3/8/9): PT, PT (OB), PT (OB + VD), OPRIDE.
+    /// The modular ablation (Fig. 3/8/9): PT, PT (OB), PT (OB + VD), OPRIDE and its centred
+    /// variants.
     Ablate(SweepArgs),
     /// Score against the number of queries (Fig. 4).
     Queries {
@@ -667,9 +668,12 @@ fn sweep(
         );
     })?;
     let table = format!(
-        "{}\n{}",
+        "{}\n{}{}",
         report::score_table(&results, &report::scale_label(&results)),
-        report::aggregate_table(&results)
+        report::aggregate_table(&results),
+        report::selection_table(&results)
+            .map(|t| format!("\n{t}"))
+            .unwrap_or_default()
     );
     std::fs::write(out.join("table.md"), &table)
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
@@ -729,7 +733,15 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Ablate(args) => sweep(
             "ablate",
             args,
-            resolve_methods(&["pt", "pt-ob", "pt-ob-vd", "opride"])?,
+            resolve_methods(&[
+                "pt",
+                "pt-ob",
+                "pt-ob-vd",
+                "opride",
+                "opride-centred",
+                "opride-centred-unweighted",
+                "opride-centred-bernoulli",
+            ])?,
             None,
         ),
         Command::Queries {
@@ -813,6 +825,9 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             } else {
                 println!("{}", report::score_table(&results, &scale));
                 println!("{}", report::aggregate_table(&results));
+                if let Some(t) = report::selection_table(&results) {
+                    println!("{t}");
+                }
                 if let Some(t) = report::queries_table(&results) {
                     println!("{t}");
                 }

@@ -329,6 +329,62 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
     out
 }
 
+/// The selection diagnostics per method (means over its cells), for results that carry
+/// them: the pool sizes actually built, the chosen items' mean `|Σw|` against the pool's,
+/// the share of decided labels won by the larger `Σw`, ties, reuse and distinct segments.
+/// `None` when no result has them (cells of earlier versions).
+pub fn selection_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let summary = oprl_baselines::summarize(results);
+    let (methods, _) = rows_and_columns(&summary);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "Selection diagnostics (means over cells): the candidate segments and pool items \
+         actually built, mean |Σw| of the chosen items against the pool's, the share of \
+         decided labels won by the item with the larger Σw, ties, the most labels one item \
+         was in, distinct segments asked, queries comparing one segment with itself.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| method | candidates | pool items | chosen \\|Σw\\| | pool \\|Σw\\| | larger Σw wins | ties | max reuse | distinct segments | same-segment pairs |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
+    let mut any = false;
+    for m in &methods {
+        let d: Vec<&query_strategy::SelectionDiagnostics> = results
+            .iter()
+            .filter(|r| &r.spec.method.name == m)
+            .filter_map(|r| r.selection.as_ref())
+            .collect();
+        if d.is_empty() {
+            continue;
+        }
+        any = true;
+        let mean = |f: &dyn Fn(&query_strategy::SelectionDiagnostics) -> f64| {
+            d.iter().map(|x| f(x)).sum::<f64>() / d.len() as f64
+        };
+        let wins: Vec<f64> = d.iter().filter_map(|x| x.larger_weight_sum_wins).collect();
+        let wins = if wins.is_empty() {
+            "–".to_string()
+        } else {
+            format!("{:.2}", wins.iter().sum::<f64>() / wins.len() as f64)
+        };
+        let _ = writeln!(
+            out,
+            "| {m} | {:.0} | {:.0} | {:.2} | {:.2} | {wins} | {:.2} | {:.1} | {:.1} | {:.1} |",
+            mean(&|x| x.candidate_segments as f64),
+            mean(&|x| x.pool_items as f64),
+            mean(&|x| x.chosen_mean_abs_weight_sum),
+            mean(&|x| x.pool_mean_abs_weight_sum),
+            mean(&|x| x.tie_share),
+            mean(&|x| x.max_item_reuse as f64),
+            mean(&|x| x.distinct_segments as f64),
+            mean(&|x| x.same_segment_pairs as f64),
+        );
+    }
+    any.then_some(out)
+}
+
 /// The score table as a LaTeX `tabular` (booktabs), mean ± std over seeds.
 pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> String {
     let summary = oprl_baselines::summarize(results);
@@ -603,6 +659,7 @@ mod tests {
             mean_return: 0.0,
             data_success_rate: 0.5,
             reward: None,
+            selection: None,
             curve: curve
                 .iter()
                 .enumerate()

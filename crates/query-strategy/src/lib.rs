@@ -39,6 +39,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod diagnostics;
 pub mod disagreement;
 pub mod error;
 pub mod exploration;
@@ -51,6 +52,7 @@ pub mod strategy;
 pub mod teacher;
 pub mod weights;
 
+pub use diagnostics::{selection_diagnostics, SelectionDiagnostics};
 pub use disagreement::{Disagreement, DisagreementStrategy};
 pub use error::{Error, Result};
 pub use exploration::{ExplorationChoice, ExplorationConfig, PairwiseExploration};

@@ -120,6 +120,13 @@ pub fn value_difference_select(
 /// `x`, from the members' per-step rewards of the base segments (`members[i]` laid out
 /// `[bases, steps]`, as [`pref_model::EnsembleRewardModel::member_step_rewards`] returns
 /// them). `rows[x]` is the base-segment row of item `x`; `optimism = Some(k)` adds `kσ` (OB).
+///
+/// With `centred`, each member's per-step rewards first have their mean over the base
+/// segments' steps taken out, so that a constant offset `c_i` of member `i` adds nothing to
+/// `Ṽ_i` (taken literally, it adds `c_i·Σ_h w_h`, and VD's max − min then picks the items
+/// with the most extreme weight sums; see [`OprideConfig::centred`]). Bradley–Terry rewards
+/// are defined only up to such an offset, so centring changes no preference the members
+/// predict between equal-length unweighted segments.
 pub fn selection_values(
     mut members: Vec<Vec<f32>>,
     steps: usize,
@@ -127,12 +134,40 @@ pub fn selection_values(
     items: &[(usize, Option<Vec<f32>>)],
     pool: &[Segment],
     optimism: Option<f32>,
+    centred: bool,
 ) -> Vec<Vec<f64>> {
     if let Some(k) = optimism {
         let stats = RewardStats::from_members(&members);
         for r in &mut members {
             for (v, s) in r.iter_mut().zip(&stats.std) {
                 *v += k * s;
+            }
+        }
+    }
+    if centred {
+        // The mean over the steps the base segments cover (padding beyond a segment's
+        // length is not a step).
+        let mut used: Vec<(usize, usize)> = items
+            .iter()
+            .zip(rows)
+            .map(|((b, _), &row)| (row, pool[*b].length))
+            .collect();
+        used.sort_unstable();
+        used.dedup();
+        let count: usize = used.iter().map(|&(_, len)| len).sum();
+        for r in &mut members {
+            let sum: f64 = used
+                .iter()
+                .map(|&(row, len)| {
+                    r[row * steps..row * steps + len]
+                        .iter()
+                        .map(|&v| f64::from(v))
+                        .sum::<f64>()
+                })
+                .sum();
+            let mean = (sum / count.max(1) as f64) as f32;
+            for v in r.iter_mut() {
+                *v -= mean;
             }
         }
     }
@@ -168,8 +203,15 @@ pub struct RandomWeights {
     pub scheme: WeightScheme,
     /// Weightings `L` per base segment.
     pub per_segment: usize,
-    /// `|D_aug|` (10 000 in the paper): base segments are subsampled to fit.
+    /// `|D_aug|` (10 000 in the paper): base segments are subsampled to fit. A candidate
+    /// pool with fewer than `pool_size / per_segment` segments gives a smaller `D_aug` (the
+    /// cell's selection diagnostics report the real size).
     pub pool_size: usize,
+    /// Also put each chosen base segment's unweighted copy in `D_aug` (one reading of
+    /// Eq. 11, whose augmented set extends the dataset's segments rather than replacing
+    /// them). The copies count towards `pool_size`.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub unweighted_copy: bool,
 }
 
 impl Default for RandomWeights {
@@ -178,6 +220,7 @@ impl Default for RandomWeights {
             scheme: WeightScheme::ClippedGaussian,
             per_segment: 10,
             pool_size: 10_000,
+            unweighted_copy: false,
         }
     }
 }
@@ -192,6 +235,12 @@ pub struct OprideConfig {
     pub optimism: Option<f32>,
     /// VD: value-difference selection; off: uniform pairs from the (augmented) pool.
     pub value_difference: Option<VdForm>,
+    /// Offset-invariant VD: each member's per-step rewards centred over the pool before
+    /// `Ṽ` (see [`selection_values`]). Off in the paper's method as printed; with random
+    /// weights, the literal form picks pairs by the members' reward offsets times the
+    /// items' weight sums rather than by their disagreement.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub centred: bool,
 }
 
 impl Default for OprideConfig {
@@ -200,9 +249,13 @@ impl Default for OprideConfig {
             random_weights: Some(RandomWeights::default()),
             optimism: Some(0.1),
             value_difference: Some(VdForm::Eq9),
+            centred: false,
         }
     }
 }
+
+/// An item of `D_aug`: (base-segment index into the pool, weights; `None` is unweighted).
+pub type AugmentedItem = (usize, Option<Vec<f32>>);
 
 /// The OPRIDE query strategy.
 #[derive(Debug, Clone)]
@@ -251,9 +304,30 @@ impl OprideStrategy {
         self.last
     }
 
+    /// `D_aug` once the first selection has built it: (base-segment index, weights).
+    pub fn augmented(&self) -> Option<&[AugmentedItem]> {
+        self.augmented.as_deref()
+    }
+
+    /// The weight sums `Σ_h w_h` of `D_aug`'s items (a segment's length when unweighted),
+    /// once built.
+    pub fn augmented_weight_sums(&self, pool: &[Segment]) -> Option<Vec<f64>> {
+        self.augmented().map(|aug| {
+            aug.iter()
+                .map(|(b, w)| {
+                    w.as_ref().map_or(pool[*b].length as f64, |w| {
+                        w.iter().map(|&v| f64::from(v)).sum()
+                    })
+                })
+                .collect()
+        })
+    }
+
     /// `D_aug` for a pool of base segments: every base segment unweighted without RW; with RW,
-    /// `pool_size / per_segment` base segments sampled without replacement, each with
-    /// `per_segment` fresh weightings. Items are (base-segment index, weights).
+    /// `pool_size / per_segment` base segments sampled without replacement (at most the
+    /// pool), each with `per_segment` fresh weightings (with `unweighted_copy`, its
+    /// unweighted copy and `per_segment − 1` weightings). Items are (base-segment index,
+    /// weights).
     pub fn augmented_pool(
         &self,
         pool: &[Segment],
@@ -263,11 +337,19 @@ impl OprideStrategy {
             None => (0..pool.len()).map(|b| (b, None)).collect(),
             Some(rw) => {
                 let bases = (rw.pool_size / rw.per_segment).clamp(1, pool.len());
+                if bases * rw.per_segment < rw.pool_size {
+                    tracing::warn!(
+                        requested = rw.pool_size,
+                        built = bases * rw.per_segment,
+                        candidates = pool.len(),
+                        "D_aug is smaller than configured: too few candidate segments"
+                    );
+                }
                 let chosen = sample(rng, pool.len(), bases).into_vec();
                 let mut out = Vec::with_capacity(bases * rw.per_segment);
                 for b in chosen {
-                    for _ in 0..rw.per_segment {
-                        let w = if rw.scheme.is_unweighted() {
+                    for l in 0..rw.per_segment {
+                        let w = if rw.scheme.is_unweighted() || (rw.unweighted_copy && l == 0) {
                             None
                         } else {
                             Some(rw.scheme.sample(pool[b].length, rng))
@@ -307,6 +389,12 @@ impl QueryStrategy for OprideStrategy {
         }
         if c.value_difference == Some(VdForm::Eq13Printed) {
             parts.push("[eq13]".into());
+        }
+        if c.centred {
+            parts.push("[centred]".into());
+        }
+        if c.random_weights.is_some_and(|rw| rw.unweighted_copy) {
+            parts.push("[+unweighted]".into());
         }
         format!("opride:{}", parts.join(" "))
     }
@@ -358,7 +446,15 @@ impl QueryStrategy for OprideStrategy {
             .iter()
             .map(|(b, _)| bases.binary_search(b).unwrap_or(0))
             .collect();
-        let values = selection_values(members, batch.steps, &rows, aug, pool, self.config.optimism);
+        let values = selection_values(
+            members,
+            batch.steps,
+            &rows,
+            aug,
+            pool,
+            self.config.optimism,
+            self.config.centred,
+        );
         let choice = value_difference_select(&values, form, |a, b| {
             let p = pair_of(a, b);
             p.first == p.second || already_asked(ctx.asked, &p)

@@ -156,9 +156,11 @@ fn opride_never_asks_a_pair_twice_and_uses_the_ensemble() {
                 scheme: WeightScheme::Rademacher,
                 per_segment: 3,
                 pool_size: 30,
+                unweighted_copy: true,
             }),
             value_difference: Some(VdForm::Eq13Printed),
             optimism: None,
+            centred: true,
         },
     ] {
         let mut model = MlpRewardModel::new(cfg.clone(), 2, 1).unwrap();
@@ -192,12 +194,15 @@ fn opride_never_asks_a_pair_twice_and_uses_the_ensemble() {
                 strategy.name()
             );
             assert_ne!(p.first, p.second);
-            assert_eq!(
-                p.first.weights.is_some(),
-                config
-                    .random_weights
-                    .is_some_and(|r| !r.scheme.is_unweighted())
-            );
+            // With unweighted copies in D_aug an item may be either.
+            if !config.random_weights.is_some_and(|r| r.unweighted_copy) {
+                assert_eq!(
+                    p.first.weights.is_some(),
+                    config
+                        .random_weights
+                        .is_some_and(|r| !r.scheme.is_unweighted())
+                );
+            }
         }
         if config.value_difference.is_some() {
             assert!(strategy.last_choice().is_some());
@@ -475,4 +480,103 @@ fn oprl_spends_exactly_seven_plus_three_queries() {
         .fold(0.0f32, f32::max);
     assert!(drift < 1e-6, "member 1 moved by {drift}");
     assert!(pref_model::EnsembleLearner::fit_members(&mut fresh, &ds, &one, &[vec![1.0]]).is_err());
+}
+
+/// A planted per-member offset: member `i`'s per-step rewards are a shared signal, its own
+/// small deviation, and a constant `c_i`. Taken literally, VD over randomly weighted items
+/// picks the items with the most extreme weight sums (the offset times Σw dominates);
+/// centred, it picks exactly what it picks with no offsets, by the members' disagreement.
+#[test]
+fn centred_vd_ignores_member_offsets_that_literal_vd_follows() {
+    let (bases, len, members) = (60, 25, 4);
+    let mut rng = StdRng::seed_from_u64(7);
+    let pool: Vec<Segment> = (0..bases).map(|b| Segment::new(b, 0, len)).collect();
+    let signal: Vec<f32> = (0..bases * len)
+        .map(|_| rng.random_range(0.0..1.0))
+        .collect();
+    let rewards = |offsets: &[f32]| -> Vec<Vec<f32>> {
+        let mut r = StdRng::seed_from_u64(11);
+        offsets
+            .iter()
+            .map(|&c| {
+                signal
+                    .iter()
+                    .map(|&g| g + c + 0.05 * r.random_range(-1.0f32..1.0))
+                    .collect()
+            })
+            .collect()
+    };
+    let strategy = OprideStrategy::new(OprideConfig::default()).unwrap();
+    let aug = strategy.augmented_pool(&pool, &mut StdRng::seed_from_u64(3));
+    let rows: Vec<usize> = aug.iter().map(|x| x.0).collect();
+    let weight_sum = |x: usize| -> f64 {
+        aug[x]
+            .1
+            .as_ref()
+            .map_or(len as f64, |w| w.iter().map(|&v| f64::from(v)).sum())
+    };
+    let choose = |offsets: &[f32], centred: bool| {
+        let values = crate::selection_values(
+            rewards(offsets),
+            len,
+            &rows,
+            &aug,
+            &pool,
+            Some(0.1),
+            centred,
+        );
+        value_difference_select(&values, VdForm::Eq9, |_, _| false).unwrap()
+    };
+    let offsets = [0.0, 2.0, -1.5, 1.0];
+    assert_eq!(offsets.len(), members);
+
+    let literal = choose(&offsets, false);
+    let mut sums: Vec<f64> = (0..aug.len()).map(|x| weight_sum(x).abs()).collect();
+    sums.sort_by(f64::total_cmp);
+    let top_5_percent = sums[sums.len() * 95 / 100];
+    for x in [literal.first, literal.second] {
+        assert!(
+            weight_sum(x).abs() >= top_5_percent,
+            "item {x}: |Σw| {}",
+            weight_sum(x)
+        );
+    }
+    assert!(weight_sum(literal.first) * weight_sum(literal.second) < 0.0);
+
+    let centred = choose(&offsets, true);
+    let no_offsets = choose(&[0.0; 4], true);
+    assert_eq!(
+        (centred.first, centred.second, centred.members),
+        (no_offsets.first, no_offsets.second, no_offsets.members)
+    );
+    assert!((centred.score - no_offsets.score).abs() < 1e-3);
+}
+
+#[test]
+fn unweighted_copies_and_bernoulli_weights_shape_the_augmented_pool() {
+    let pool: Vec<Segment> = (0..20).map(|b| Segment::new(b, 0, 8)).collect();
+    let config = |scheme, unweighted_copy| OprideConfig {
+        random_weights: Some(RandomWeights {
+            scheme,
+            per_segment: 4,
+            pool_size: 40,
+            unweighted_copy,
+        }),
+        ..OprideConfig::default()
+    };
+    let s = OprideStrategy::new(config(WeightScheme::ClippedGaussian, true)).unwrap();
+    let aug = s.augmented_pool(&pool, &mut StdRng::seed_from_u64(1));
+    assert_eq!(aug.len(), 40);
+    // Every chosen base segment: its unweighted copy first, then three weightings.
+    for chunk in aug.chunks(4) {
+        assert!(chunk.iter().all(|x| x.0 == chunk[0].0));
+        assert!(chunk[0].1.is_none());
+        assert!(chunk[1..].iter().all(|x| x.1.is_some()));
+    }
+    let s = OprideStrategy::new(config(WeightScheme::Bernoulli, false)).unwrap();
+    let aug = s.augmented_pool(&pool, &mut StdRng::seed_from_u64(1));
+    let weights: Vec<f32> = aug.iter().flat_map(|x| x.1.clone().unwrap()).collect();
+    assert!(weights.iter().all(|&w| w == 0.0 || w == 1.0));
+    let ones = weights.iter().filter(|&&w| w == 1.0).count() as f64 / weights.len() as f64;
+    assert!((ones - 0.5).abs() < 0.08, "{ones}");
 }

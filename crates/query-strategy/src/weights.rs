@@ -19,16 +19,22 @@ pub enum WeightScheme {
     Rademacher,
     /// All ones: the unweighted case.
     Ones,
+    /// `{0, 1}` with probability ½ each: a non-negative law (a random sub-window of steps),
+    /// one reading of Fig. 10b's "Bernoulli". A weighted return then keeps the sign of the
+    /// rewards it sums, so a weighting cannot flip which side the teacher prefers by sign
+    /// alone.
+    Bernoulli,
 }
 
 impl WeightScheme {
     /// Every scheme, in a fixed order.
-    pub const ALL: [WeightScheme; 5] = [
+    pub const ALL: [WeightScheme; 6] = [
         WeightScheme::ClippedGaussian,
         WeightScheme::Gaussian,
         WeightScheme::Uniform,
         WeightScheme::Rademacher,
         WeightScheme::Ones,
+        WeightScheme::Bernoulli,
     ];
 
     /// Short stable name (the serde name).
@@ -39,6 +45,7 @@ impl WeightScheme {
             WeightScheme::Uniform => "uniform",
             WeightScheme::Rademacher => "rademacher",
             WeightScheme::Ones => "ones",
+            WeightScheme::Bernoulli => "bernoulli",
         }
     }
 
@@ -64,6 +71,13 @@ impl WeightScheme {
                 }
             }
             WeightScheme::Ones => 1.0,
+            WeightScheme::Bernoulli => {
+                if rng.random_bool(0.5) {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
         }
     }
 
