@@ -31,7 +31,7 @@ fn unknown_task_and_scale_names_list_the_valid_ones() {
     let old: Task = serde_json::from_str(r#"{"kind": "maze", "layout": "umaze"}"#).unwrap();
     assert_eq!(old, Task::parse("maze-umaze").unwrap());
     let err = "huge".parse::<Scale>().unwrap_err().to_string();
-    assert!(err.contains("cpu, paper, tiny"), "{err}");
+    assert!(err.contains("cpu, cpu-v1, paper, tiny"), "{err}");
 }
 
 #[test]

@@ -72,6 +72,14 @@ pub struct RewardDiagnostics {
     /// one. Unlike `label_accuracy` it is not measured on the training labels.
     #[serde(default)]
     pub pair_accuracy: f64,
+    /// The Bradley–Terry loss on the labels after each round's refit (query-loop methods;
+    /// OPRL's schedule reports only the final fit): whether training has stopped lowering
+    /// it is read here.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub round_losses: Vec<f64>,
+    /// The final model's loss on all labels (absent in results of earlier versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_loss: Option<f64>,
 }
 
 /// A reward learned from queries: what [`learn_reward`] returns.
@@ -135,6 +143,22 @@ pub struct CellResult {
     pub curve: Vec<CurvePoint>,
     /// Wall-time breakdown.
     pub timings: Timings,
+    /// Every setting the cell ran with (absent in results of earlier versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settings: Option<ScaleSettings>,
+}
+
+impl CellResult {
+    /// A result read from its JSON text. Results written before the `cpu` scale was
+    /// calibrated say `cpu` and carry no settings; they are read as [`Scale::CpuV1`], the
+    /// definition they ran at, so that nothing labels or resumes them as the current `cpu`.
+    pub fn from_json(text: &str) -> serde_json::Result<CellResult> {
+        let mut r: CellResult = serde_json::from_str(text)?;
+        if r.settings.is_none() && r.spec.scale == Scale::Cpu {
+            r.spec.scale = Scale::CpuV1;
+        }
+        Ok(r)
+    }
 }
 
 struct CurveHook<'a> {
@@ -213,6 +237,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         retrain: settings.retrain,
         warm_start: true,
     };
+    let mut round_losses = Vec::new();
     let mut run_loop = |strategy: &mut dyn QueryStrategy,
                         model: &mut TransformerRewardModel,
                         labels: &mut PreferenceSet|
@@ -225,7 +250,10 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             model,
             labels,
             &loop_config,
-            |_, _| Ok(()),
+            |round, _| {
+                round_losses.extend(round.fit.as_ref().map(|f| f.loss));
+                Ok(())
+            },
         )?;
         Ok(())
     };
@@ -265,7 +293,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             )?;
         }
     }
-    let (_, label_accuracy) = model.evaluate(dataset, &labels)?;
+    let (label_loss, label_accuracy) = model.evaluate(dataset, &labels)?;
     model.set_aggregate(relabel);
     let t = Instant::now();
     let rewards = relabel_rewards(
@@ -291,6 +319,8 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         label_accuracy,
         reward_correlation: pearson(&rewards, &truth),
         pair_accuracy,
+        round_losses,
+        label_loss: Some(label_loss),
     };
     let selection = selection_diagnostics(&labels, pool.len(), &pool_weight_sums);
     Ok(LearnedReward {
@@ -378,13 +408,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         &TrainLoopConfig {
             steps: settings.iql_steps,
             log_every: settings.eval_every,
-            // Simulated evaluations cost more than the IQL steps between them: the final
-            // evaluation only.
-            eval_every: if spec.task.needs_simulator() {
-                0
-            } else {
-                settings.eval_every
-            },
+            eval_every: settings.eval_every,
             ..TrainLoopConfig::default()
         },
         &mut hook,
@@ -404,6 +428,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         reward: learned.map(|l| l.diagnostics),
         curve: hook.points,
         timings,
+        settings: Some(settings.clone()),
     };
     if let Some(d) = dir {
         write_json(&d.join("result.json"), &result)?;

@@ -15,9 +15,16 @@ use crate::error::{Error, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Scale {
-    /// Reduced steps, networks and seeds.
+    /// Calibrated to a 2-core CPU so that the columns measure methods: IQL of the paper's
+    /// widths (2×256) on standardised observations, long enough that IQL on the true reward
+    /// learns the Meta-World tasks (see the book's calibration page), 50 evaluation
+    /// episodes, `|D_aug|` 10 000; a reduced Preference Transformer.
     #[default]
     Cpu,
+    /// The `cpu` scale before its calibration (IQL 2×64 for 10 000 steps, 20 evaluation
+    /// episodes, 300 candidates): results written then say `cpu` and are read as this.
+    #[serde(rename = "cpu-v1")]
+    CpuV1,
     /// The paper's settings (1M IQL steps, PT 256-d, 5 seeds).
     Paper,
     /// A smoke-test scale that runs a cell in about a second (tests, quick checks); its
@@ -259,12 +266,13 @@ impl SettingsOverride {
 
 impl Scale {
     /// Every scale.
-    pub const ALL: [Scale; 3] = [Scale::Cpu, Scale::Paper, Scale::Tiny];
+    pub const ALL: [Scale; 4] = [Scale::Cpu, Scale::CpuV1, Scale::Paper, Scale::Tiny];
 
     /// Name for report headers.
     pub fn name(self) -> &'static str {
         match self {
             Scale::Cpu => "cpu",
+            Scale::CpuV1 => "cpu-v1",
             Scale::Paper => "paper",
             Scale::Tiny => "tiny",
         }
@@ -275,6 +283,35 @@ impl Scale {
         let metaworld_noise = MetaWorldDatagenConfig::default().noise_levels;
         match self {
             Scale::Cpu => ScaleSettings {
+                dataset_episodes: 150,
+                metaworld_noise,
+                iql_steps: 50_000,
+                iql_hidden: vec![256, 256],
+                iql_normalize_observations: true,
+                eval_episodes: 50,
+                eval_every: 10_000,
+                seeds: 5,
+                segment_length: 25,
+                window_stride: None,
+                reward_net: TransformerConfig {
+                    embed_dim: 32,
+                    heads: 1,
+                    ff_dim: 64,
+                    pref_attn_dim: 32,
+                    ..TransformerConfig::cpu()
+                },
+                // Measured on the medium maze: the label loss after the last round is the
+                // same at 50 and 150 steps per label (0.416), higher at 10 in early rounds.
+                retrain: RetrainSchedule::PerLabel {
+                    steps_per_label: 50,
+                },
+                batch_pairs: 16,
+                oprl_fit_steps: 500,
+                // 1 000 base segments x 10 weightings: |D_aug| is the 10 000 it says.
+                max_pool: Some(2000),
+                relabel: RelabelMode::Blocks,
+            },
+            Scale::CpuV1 => ScaleSettings {
                 dataset_episodes: 150,
                 metaworld_noise,
                 iql_steps: 10_000,

@@ -84,12 +84,16 @@ pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
             })
         }
     };
-    let r: CellResult = serde_json::from_str(&text).map_err(|e| Error::Config {
+    let r = CellResult::from_json(&text).map_err(|e| Error::Config {
         config: "sweep",
         field: "result",
         problem: format!("{}: {e} (delete it to recompute the cell)", path.display()),
     })?;
-    if &r.spec != spec {
+    let settings_differ = match &r.settings {
+        Some(s) => s != &spec.settings()?,
+        None => false,
+    };
+    if &r.spec != spec || settings_differ {
         return Err(Error::Config {
             config: "sweep",
             field: "result",
@@ -189,4 +193,44 @@ pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_of_the_old_cpu_scale_and_of_other_settings_are_not_resumed() {
+        let dir = std::env::temp_dir().join(format!("pbrl-sweep-test-{}", std::process::id()));
+        let spec = CellSpec {
+            method: MethodConfig::resolve("true-reward").expect("built in"),
+            task: Task::parse("maze-umaze").expect("a task"),
+            seed: 0,
+            scale: Scale::Tiny,
+            overrides: SettingsOverride::default(),
+        };
+        let cell = cell_dir(&dir, &spec);
+        let result = run_cell(&spec, Some(&cell)).expect("a tiny cell");
+        assert_eq!(result.settings, Some(Scale::Tiny.settings()));
+        assert_eq!(
+            load_cell(&dir, &spec).expect("readable"),
+            Some(result.clone())
+        );
+
+        // Same spec, other settings (as a later build's definition of the scale would give).
+        let mut other = serde_json::to_value(&result).expect("serialisable");
+        other["settings"]["iql_steps"] = 7.into();
+        let path = cell.join("result.json");
+        std::fs::write(&path, other.to_string()).expect("writable");
+        let e = load_cell(&dir, &spec).expect_err("other settings");
+        assert!(e.to_string().contains("another configuration"), "{e}");
+
+        // A result written before the calibration: `cpu`, no settings.
+        let mut old = serde_json::to_value(&result).expect("serialisable");
+        old["spec"]["scale"] = "cpu".into();
+        old.as_object_mut().expect("an object").remove("settings");
+        let read = CellResult::from_json(&old.to_string()).expect("readable");
+        assert_eq!(read.spec.scale, Scale::CpuV1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

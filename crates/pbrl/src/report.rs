@@ -201,7 +201,8 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
     for p in paths {
         if let Ok(text) = std::fs::read_to_string(&p) {
             out.push(
-                serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?,
+                oprl_baselines::CellResult::from_json(&text)
+                    .with_context(|| format!("parsing {}", p.display()))?,
             );
         }
     }
@@ -669,6 +670,7 @@ mod tests {
                 })
                 .collect(),
             timings: Timings::default(),
+            settings: None,
         }
     }
 

@@ -158,7 +158,7 @@ fn settings_overrides_are_checked_saved_and_shown() {
     let o = pbrl(&["run", "--method", "pt", "--scale", "huge"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && err.contains("cpu, paper, tiny"),
+        !o.status.success() && err.contains("cpu, cpu-v1, paper, tiny"),
         "{err}"
     );
 

@@ -12,7 +12,8 @@ use anyhow::Context;
 use envs::MazeLayout;
 use oprl_baselines::seeds::parallel_map;
 use oprl_baselines::{
-    learn_reward, run_cell, CellSpec, MethodConfig, RewardDiagnostics, Scale, Task,
+    learn_reward, run_cell, CellSpec, MethodConfig, RewardDiagnostics, Scale, SettingsOverride,
+    Task,
 };
 
 /// Command-line options every ablation example takes.
@@ -78,16 +79,25 @@ pub fn compare(
     }
     let task = Task::Maze(MazeLayout::Umaze);
     let scale = Scale::Cpu;
-    let dataset = task.dataset(&scale.settings())?.0;
+    // The cpu scale with a lighter reward fit and IQL, so that the default run stays under a
+    // minute (the mechanics, not a result; printed in the header).
+    let overrides = SettingsOverride {
+        steps_per_label: Some(10),
+        max_pool: Some(300),
+        iql_steps: Some(10_000),
+        ..SettingsOverride::default()
+    };
+    let dataset = task.dataset(&scale.settings().with(&overrides)?)?.0;
     let specs: Vec<CellSpec> = variants
         .iter()
         .flat_map(|m| {
+            let overrides = &overrides;
             (0..options.seeds).map(move |seed| CellSpec {
                 method: m.clone(),
                 task,
                 seed,
                 scale,
-                overrides: Default::default(),
+                overrides: overrides.clone(),
             })
         })
         .collect();
@@ -100,6 +110,8 @@ pub fn compare(
                 label_accuracy: 0.0,
                 reward_correlation: 0.0,
                 pair_accuracy: 0.0,
+                round_losses: Vec::new(),
+                label_loss: None,
             });
             Ok((reward, Some(cell.score)))
         } else {
@@ -107,7 +119,8 @@ pub fn compare(
         }
     })?;
     println!(
-        "u-maze, scale cpu, {} seeds; held-out pair accuracy and reward correlation (mean ± std){}",
+        "u-maze, scale cpu with {}, {} seeds; held-out pair accuracy and reward correlation (mean ± std){}",
+        overrides.describe(),
         options.seeds,
         if options.full { ", IQL score" } else { "" }
     );
