@@ -26,14 +26,24 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod activation;
 pub mod adam;
+pub mod affine;
 pub mod denormals;
+pub mod dropout;
+pub mod lanes;
 pub mod linalg;
 pub mod mlp;
 pub mod rng;
+pub mod rows;
 
+pub use activation::{gelu_derivative, gelu_value};
 pub use adam::{Adam, AdamConfig, AdamState};
+pub use affine::{affine, affine_grad_input, affine_grad_params, gemm_threads};
 pub use denormals::{denormals_flushed, flush_denormals, FlushDenormals};
+pub use dropout::DropoutMask;
+pub use lanes::{fast_exp, fast_tanh, lane_dot, lane_max, lane_sum};
 pub use linalg::{matmul, matmul_threads, measure_sgemm_gflops, Transpose};
 pub use mlp::{MlpShape, MlpWorkspace, StackedMlp};
 pub use rng::SplitMix64;
+pub use rows::{ln_rows, ln_rows_backward, row_stats, softmax_in_place};

@@ -31,7 +31,7 @@ impl Activation {
     pub fn apply(self, x: &Tensor) -> Result<Tensor> {
         Ok(match self {
             Activation::Relu => x.relu()?,
-            Activation::Gelu => return crate::nn::gelu(x),
+            Activation::Gelu => return crate::fused::gelu(x),
             Activation::Tanh => x.tanh()?,
         })
     }

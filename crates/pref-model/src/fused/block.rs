@@ -12,12 +12,15 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor};
 
-use super::{
-    affine, affine_grad_input, affine_grad_params, f32_slice, ln_rows, ln_rows_backward, Attention,
-    Dropout, KeepRows,
+use nn_kernels::{
+    affine, affine_grad_input, affine_grad_params, gelu_derivative, gelu_value, ln_rows,
+    ln_rows_backward,
 };
+
+use super::attention::{Attention, KeepRows};
+use super::dropout::Dropout;
+use super::f32_slice;
 use crate::error::Result;
-use crate::nn::{gelu_derivative, gelu_value};
 
 /// The sizes of a block: width `E`, feed-forward width, heads, tokens per segment and the
 /// layer norms' epsilon.
