@@ -77,22 +77,37 @@ fn check_finite(column: &str, values: &[f32]) -> Result<()> {
     }
 }
 
-/// FNV-1a, 64 bit: a stable, dependency-free content hash (identity, not security).
-struct Fnv(u64);
+/// FNV-1a, 64 bit: a stable, dependency-free content hash (identity, not security), fed
+/// incrementally. The one FNV of the workspace (dataset hashes, cache keys, file ids, IQL's
+/// data fingerprint).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fnv1a(u64);
 
 /// The 64-bit FNV-1a hash of `bytes` (the hash behind [`OfflineDataset::hash`]): stable across
 /// runs and platforms, for cache keys and file ids, not for security.
 pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h = Fnv::new();
+    let mut h = Fnv1a::new();
     h.bytes(bytes);
     h.0
 }
 
-impl Fnv {
-    fn new() -> Self {
-        Fnv(0xcbf2_9ce4_8422_2325)
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Self::new()
     }
-    fn bytes(&mut self, data: &[u8]) {
+}
+
+impl Fnv1a {
+    /// The hash of nothing (FNV's offset basis).
+    pub fn new() -> Self {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
+    }
+    /// The hash so far.
+    pub fn value(&self) -> u64 {
+        self.0
+    }
+    /// Feeds `data`.
+    pub fn bytes(&mut self, data: &[u8]) {
         for &b in data {
             self.0 ^= u64::from(b);
             self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
@@ -116,7 +131,7 @@ impl Fnv {
 }
 
 fn content_hash(c: &DatasetColumns) -> String {
-    let mut h = Fnv::new();
+    let mut h = Fnv1a::new();
     h.usize(c.obs_dim);
     h.usize(c.act_dim);
     h.usize(c.episode_offsets.len());

@@ -35,6 +35,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod atomic;
 pub mod batch;
 pub mod dataset;
 pub mod error;
@@ -46,9 +47,10 @@ pub mod preference;
 pub mod segment;
 pub mod testing;
 
+pub use atomic::write_atomic;
 pub use batch::SegmentBatch;
 pub use dataset::{
-    fnv1a64, DatasetBuilder, DatasetColumns, DatasetMetadata, OfflineDataset, SegmentView,
+    fnv1a64, DatasetBuilder, DatasetColumns, DatasetMetadata, Fnv1a, OfflineDataset, SegmentView,
     Transition,
 };
 pub use error::{Error, Result};

@@ -595,13 +595,10 @@ pub fn write_pickle(value: &PyValue, path: impl AsRef<Path>) -> Result<()> {
         path: path.to_path_buf(),
         problem,
     })?;
-    let tmp = path.with_extension("pbrl-tmp");
-    std::fs::write(&tmp, bytes)
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })
+    crate::atomic::write_atomic(path, &bytes).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 fn emit_str(s: &str, out: &mut Vec<u8>) {

@@ -7,7 +7,6 @@
 //! Every record carries its own provenance (dataset hash, segment length, teacher, strategy,
 //! round, seed) so that labels can be pooled, audited and never applied to the wrong data.
 
-use std::io::Write;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -264,15 +263,8 @@ impl PreferenceSet {
     /// leaves a half-written label set behind.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
-        let tmp = path.with_extension("json.tmp");
-        let write = || -> std::io::Result<()> {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(self.to_json().as_bytes())?;
-            f.write_all(b"\n")?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        };
-        write().map_err(|e| Error::io(path, e))
+        crate::atomic::write_atomic(path, (self.to_json() + "\n").as_bytes())
+            .map_err(|e| Error::io(path, e))
     }
 }
 

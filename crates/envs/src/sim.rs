@@ -406,12 +406,8 @@ impl SimEnv {
             .map_err(|e| sim_err(format!("creating {}: {e}", dir.display()), false))?;
         let script = dir.join("pbrl_sim_server.py");
         if std::fs::read_to_string(&script).ok().as_deref() != Some(SERVER) {
-            // A name of its own per writer: threads of one process may race to install it.
-            static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-            let n = WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            let tmp = dir.join(format!("pbrl_sim_server.{}.{n}.tmp", std::process::id()));
-            std::fs::write(&tmp, SERVER)
-                .and_then(|_| std::fs::rename(&tmp, &script))
+            // Threads and processes may race to install it: each writes a temporary of its own.
+            datasets::write_atomic(&script, SERVER.as_bytes())
                 .map_err(|e| sim_err(format!("writing {}: {e}", script.display()), false))?;
         }
         let (process, spec) = Self::start(&task, num_envs, render, python, &script)?;

@@ -270,13 +270,6 @@ pub struct IqlData {
     fingerprint: String,
 }
 
-fn fnv(h: &mut u64, bytes: &[u8]) {
-    for &b in bytes {
-        *h ^= u64::from(b);
-        *h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-}
-
 impl IqlData {
     /// Builds the training data of `dataset` with rewards from `rewards`, normalised and
     /// standardised as `config` says.
@@ -324,13 +317,14 @@ impl IqlData {
             norm.apply(&mut next_observations);
             norm
         });
-        let mut h = 0xcbf2_9ce4_8422_2325u64;
-        fnv(&mut h, dataset.hash().as_bytes());
+        let mut fnv = datasets::Fnv1a::new();
+        fnv.bytes(dataset.hash().as_bytes());
         for r in &rewards {
             for x in r {
-                fnv(&mut h, &x.to_le_bytes());
+                fnv.bytes(&x.to_le_bytes());
             }
         }
+        let h = fnv.value();
         Ok(Self {
             obs_dim: cols.obs_dim,
             act_dim: cols.act_dim,

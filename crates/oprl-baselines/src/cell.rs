@@ -338,14 +338,10 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
         field: "json",
         problem: e.to_string(),
     })? + "\n";
-    let tmp = path.with_extension("json.tmp");
-    let io = |e: std::io::Error| Error::Config {
-        config: "run",
-        field: "directory",
-        problem: format!("writing {}: {e}", path.display()),
-    };
-    std::fs::write(&tmp, text).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    datasets::write_atomic(path, text.as_bytes()).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Runs one cell; with `dir`, writes `config.json`, `labels.json` (learned rewards) and,
@@ -355,10 +351,9 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     let start = Instant::now();
     let settings = spec.settings()?;
     if let Some(d) = dir {
-        std::fs::create_dir_all(d).map_err(|e| Error::Config {
-            config: "run",
-            field: "directory",
-            problem: format!("creating {}: {e}", d.display()),
+        std::fs::create_dir_all(d).map_err(|source| Error::Io {
+            path: d.to_path_buf(),
+            source,
         })?;
         write_json(&d.join("config.json"), spec)?;
     }

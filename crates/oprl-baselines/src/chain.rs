@@ -458,14 +458,10 @@ impl ArmRun<'_> {
     }
 }
 
-fn mean_and_stderr(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let n = values.clone().count() as f64;
-    let mean = values.clone().sum::<f64>() / n;
-    if n < 2.0 {
-        return (mean, 0.0);
-    }
-    let var = values.map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0);
-    (mean, (var / n).sqrt())
+fn mean_and_stderr(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = values.collect();
+    let (mean, _, se) = crate::stats::mean_std_se(&v);
+    (mean, se)
 }
 
 /// Runs the experiment on `threads` worker threads (0: one per core). The result depends

@@ -28,6 +28,14 @@ pub enum Error {
     /// An error from offline RL.
     #[error(transparent)]
     OfflineRl(#[from] offline_rl::Error),
+    /// A file or directory could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or directory.
+        path: std::path::PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
     /// A worker thread panicked (a bug, reported rather than propagated as a panic).
     #[error("worker thread failed: {0}")]
     Worker(String),

@@ -6,6 +6,19 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Deserialize;
 
+/// Mean, sample standard deviation (the `n − 1` convention) and standard error of the mean
+/// of `values`; both spreads are 0 for fewer than two values (the mean of none is NaN). The
+/// one mean/std of the workspace: tables, sweeps, the chain figures and the examples.
+pub fn mean_std_se(values: &[f64]) -> (f64, f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    if values.len() < 2 {
+        return (mean, 0.0, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0);
+    (mean, var.sqrt(), (var / n).sqrt())
+}
+
 /// The interquartile mean: the mean of the middle half of the sorted values, the quartile
 /// boundaries weighted fractionally (so it is defined for any count; for 1–2 values it is
 /// their mean, for 3 the middle value).

@@ -76,13 +76,7 @@ pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
     let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => {
-            return Err(Error::Config {
-                config: "sweep",
-                field: "result",
-                problem: format!("reading {}: {e}", path.display()),
-            })
-        }
+        Err(source) => return Err(Error::Io { path, source }),
     };
     let r = CellResult::from_json(&text).map_err(|e| Error::Config {
         config: "sweep",
@@ -177,19 +171,15 @@ pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
                 .filter(|r| r.spec.method.name == method && r.spec.task.name() == task)
                 .collect();
             let n = xs.len() as f64;
-            let mean = xs.iter().map(|r| r.score).sum::<f64>() / n;
-            let var = if xs.len() > 1 {
-                xs.iter().map(|r| (r.score - mean).powi(2)).sum::<f64>() / (n - 1.0)
-            } else {
-                0.0
-            };
+            let scores: Vec<f64> = xs.iter().map(|r| r.score).collect();
+            let (mean, std, _) = crate::stats::mean_std_se(&scores);
             ScoreSummary {
                 seeds: xs.len(),
                 seconds: xs.iter().map(|r| r.timings.total).sum::<f64>() / n,
                 method,
                 task,
                 mean,
-                std: var.sqrt(),
+                std,
             }
         })
         .collect()

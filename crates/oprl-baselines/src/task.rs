@@ -291,21 +291,22 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
             return Ok((ds, rate));
         }
     }
-    let io = |e: std::io::Error| Error::Config {
-        config: "task",
-        field: "dataset cache",
-        problem: format!("{}: {e}", dir.display()),
-    };
-    std::fs::create_dir_all(&dir).map_err(io)?;
+    std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
+        path: dir.clone(),
+        source,
+    })?;
     tracing::info!(task = %cfg.task, episodes = cfg.episodes, "generating the Meta-World dataset");
     let g = envs::sim::generate_metaworld_dataset(cfg, &sim_python()?, &|_, _| {})?;
     datasets::write_d4rl_hdf5(&g.dataset, &path)?;
-    let tmp = meta.with_extension("json.tmp");
-    std::fs::write(
-        &tmp,
-        serde_json::json!({ "success_rate": g.success_rate, "recipe": cfg }).to_string(),
+    datasets::write_atomic(
+        &meta,
+        serde_json::json!({ "success_rate": g.success_rate, "recipe": cfg })
+            .to_string()
+            .as_bytes(),
     )
-    .and_then(|_| std::fs::rename(&tmp, &meta))
-    .map_err(io)?;
+    .map_err(|source| Error::Io {
+        path: meta.clone(),
+        source,
+    })?;
     Ok((g.dataset, g.success_rate))
 }

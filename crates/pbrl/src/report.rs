@@ -1,5 +1,6 @@
 //! Result files of the chain experiment: JSON (with the config), CSV, Markdown and SVG.
 
+use oprl_baselines::stats::mean_std_se;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
@@ -157,9 +158,8 @@ pub struct Written {
 }
 
 fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+    datasets::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Writes results.json, curves.csv, table.md and plot.svg under `dir`.
@@ -455,18 +455,6 @@ pub fn scale_label(results: &[oprl_baselines::CellResult]) -> String {
         1 => labels.remove(0),
         _ => format!("mixed: {}", labels.join("; ")),
     }
-}
-
-/// Mean, sample standard deviation and standard error of `v`.
-fn mean_std_se(v: &[f64]) -> (f64, f64, f64) {
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    let var = if v.len() > 1 {
-        v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0)
-    } else {
-        0.0
-    };
-    (mean, var.sqrt(), var.sqrt() / n.sqrt())
 }
 
 /// The entry of `key` in a first-seen-order association list, added empty if missing.

@@ -55,11 +55,10 @@ impl Options {
     }
 }
 
+/// Mean and sample standard deviation.
 fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len().max(1) as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
+    let (mean, std, _) = oprl_baselines::stats::mean_std_se(values);
+    (mean, std)
 }
 
 /// Runs every variant on the u-maze (CPU scale) for `options.seeds` seeds, both cores
