@@ -311,43 +311,29 @@ impl Scale {
                 max_pool: Some(2000),
                 relabel: RelabelMode::Blocks,
             },
+            // The differences from `cpu`, field by field.
             Scale::CpuV1 => ScaleSettings {
-                dataset_episodes: 150,
-                metaworld_noise,
                 iql_steps: 10_000,
                 iql_hidden: vec![64, 64],
                 iql_normalize_observations: false,
                 eval_episodes: 20,
                 eval_every: 2500,
                 seeds: 3,
-                segment_length: 25,
-                window_stride: None,
-                reward_net: TransformerConfig {
-                    embed_dim: 32,
-                    heads: 1,
-                    ff_dim: 64,
-                    pref_attn_dim: 32,
-                    ..TransformerConfig::cpu()
-                },
                 retrain: RetrainSchedule::PerLabel {
                     steps_per_label: 10,
                 },
-                batch_pairs: 16,
                 oprl_fit_steps: 50,
                 max_pool: Some(300),
-                relabel: RelabelMode::Blocks,
+                ..Scale::Cpu.settings()
             },
             Scale::Tiny => ScaleSettings {
                 dataset_episodes: 30,
-                metaworld_noise,
                 iql_steps: 300,
                 iql_hidden: vec![16, 16],
                 iql_normalize_observations: false,
                 eval_episodes: 4,
                 eval_every: 100,
                 seeds: 2,
-                segment_length: 25,
-                window_stride: None,
                 reward_net: TransformerConfig {
                     embed_dim: 8,
                     heads: 1,
@@ -356,10 +342,9 @@ impl Scale {
                     ..TransformerConfig::cpu()
                 },
                 retrain: RetrainSchedule::PerLabel { steps_per_label: 2 },
-                batch_pairs: 16,
                 oprl_fit_steps: 3,
                 max_pool: Some(40),
-                relabel: RelabelMode::Blocks,
+                ..Scale::Cpu.settings()
             },
             Scale::Paper => ScaleSettings {
                 dataset_episodes: 1000,
