@@ -46,4 +46,4 @@ pub use method::{MethodConfig, QuerySpec, RewardSpec};
 pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};
 pub use sweep::{cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepSpec};
-pub use task::{Task, TaskEnv, METAWORLD_TASKS};
+pub use task::{Task, TaskEnv, METAWORLD_TASKS, TABLE_1_TASKS, TABLE_3_TASKS};

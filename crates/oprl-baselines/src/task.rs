@@ -66,6 +66,54 @@ pub const METAWORLD_TASKS: [&str; 50] = [
     "window-open-v3",
 ];
 
+/// Table 1's Meta-World tasks (the first ten rows of Table 3), as `-v3` names.
+pub const TABLE_1_TASKS: [&str; 10] = [
+    "assembly-v3",
+    "basketball-v3",
+    "button-press-wall-v3",
+    "box-close-v3",
+    "coffee-push-v3",
+    "disassemble-v3",
+    "door-close-v3",
+    "handle-pull-side-v3",
+    "peg-insert-side-v3",
+    "push-v3",
+];
+
+/// Table 3's thirty Meta-World tasks, as `-v3` names.
+pub const TABLE_3_TASKS: [&str; 30] = [
+    "assembly-v3",
+    "basketball-v3",
+    "bin-picking-v3",
+    "button-press-wall-v3",
+    "box-close-v3",
+    "coffee-push-v3",
+    "dial-turn-v3",
+    "disassemble-v3",
+    "door-close-v3",
+    "door-unlock-v3",
+    "drawer-open-v3",
+    "faucet-close-v3",
+    "hammer-v3",
+    "hand-insert-v3",
+    "handle-press-v3",
+    "handle-pull-side-v3",
+    "lever-pull-v3",
+    "peg-insert-side-v3",
+    "pick-place-v3",
+    "plate-slide-v3",
+    "push-v3",
+    "push-back-v3",
+    "push-wall-v3",
+    "reach-v3",
+    "shelf-place-v3",
+    "soccer-v3",
+    "stick-pull-v3",
+    "sweep-into-v3",
+    "sweep-v3",
+    "window-close-v3",
+];
+
 /// A task a method runs on. Serialized as its name (`maze-umaze`, `push-v3`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Task {
@@ -309,4 +357,18 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
         source,
     })?;
     Ok((g.dataset, g.success_rate))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tables_name_real_tasks_with_published_numbers() {
+        for t in TABLE_3_TASKS {
+            Task::parse(t).expect("a Meta-World task");
+            assert!(crate::paper_score(t, "opride").is_some(), "{t}");
+        }
+        assert!(TABLE_1_TASKS.iter().all(|t| TABLE_3_TASKS.contains(t)));
+    }
 }

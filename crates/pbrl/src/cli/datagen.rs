@@ -1,0 +1,130 @@
+//! `pbrl datagen` and `pbrl sim`: dataset generation and the simulator environment.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Subcommand;
+
+/// `pbrl datagen` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum DatagenCommand {
+    /// A Meta-World MT1 task (e.g. `push-v3`) with the default noise mixture.
+    Metaworld {
+        /// The task.
+        #[arg(long, default_value = "push-v3")]
+        task: String,
+        /// Episodes (500 steps each).
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file (`.hdf5` or `.npz`); default `data/<task>.hdf5`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The native point maze (`umaze`, `medium`, `large`).
+    Maze {
+        /// The layout.
+        #[arg(long, default_value = "umaze")]
+        layout: String,
+        /// Episodes.
+        #[arg(long, default_value_t = 150)]
+        episodes: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file (`.hdf5` or `.npz`); default `data/maze-<layout>.hdf5`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn write_dataset(ds: &datasets::OfflineDataset, out: &std::path::Path) -> anyhow::Result<()> {
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    if out.extension().is_some_and(|e| e == "npz") {
+        datasets::write_npz(ds, out, true)?;
+    } else {
+        datasets::write_d4rl_hdf5(ds, out)?;
+    }
+    Ok(())
+}
+
+pub(super) fn datagen(cmd: &DatagenCommand) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let (ds, success, out) = match cmd {
+        DatagenCommand::Metaworld {
+            task,
+            episodes,
+            seed,
+            out,
+        } => {
+            let python = envs::sim::python(&|m| eprintln!("pbrl: {m}"))?;
+            let cfg = envs::sim::MetaWorldDatagenConfig {
+                task: task.clone(),
+                episodes: *episodes,
+                seed: *seed,
+                ..Default::default()
+            };
+            let g = envs::sim::generate_metaworld_dataset(&cfg, &python, &|d, n| {
+                eprintln!("  episode {d}/{n}, {:.0}s", started.elapsed().as_secs_f64());
+            })?;
+            let out = out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("data/{task}.hdf5")));
+            (g.dataset, g.success_rate, out)
+        }
+        DatagenCommand::Maze {
+            layout,
+            episodes,
+            seed,
+            out,
+        } => {
+            let cfg = envs::MazeDatagenConfig {
+                maze: envs::MazeConfig {
+                    layout: layout.parse()?,
+                    start: envs::MazeStart::Random,
+                    ..Default::default()
+                },
+                episodes: *episodes,
+                seed: *seed,
+                ..Default::default()
+            };
+            let g = envs::generate_maze_dataset(&cfg)?;
+            let out = out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("data/maze-{layout}.hdf5")));
+            (g.dataset, g.success_rate, out)
+        }
+    };
+    write_dataset(&ds, &out)?;
+    println!("recipe: {}", ds.metadata().recipe["config"]);
+    println!(
+        "{} transitions in {} episodes, success rate {:.1}% (success at any step), content hash {}",
+        ds.len(),
+        ds.num_episodes(),
+        100.0 * success,
+        ds.hash()
+    );
+    println!(
+        "wrote {} in {:.1}s",
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// `pbrl sim` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Creates the simulator venv under the cache directory (`$PBRL_CACHE`, default
+    /// `~/.cache/pbrl`) with the pinned packages; reuses it when up to date.
+    Setup {
+        /// The interpreter that creates the venv.
+        #[arg(long, default_value = "python3")]
+        python: String,
+    },
+}

@@ -1,0 +1,175 @@
+//! Command-line interface of `pbrl`: the top-level flags and the dispatch here, each
+//! subcommand family's flags and driver in a module of its own.
+
+mod bench;
+mod chain;
+mod datagen;
+mod reporting;
+mod settings;
+mod sweep;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+pub use bench::{BenchCommand, RewardModelBenchArgs};
+pub use chain::{ChainArgs, FigureChoice};
+pub use datagen::{DatagenCommand, SimCommand};
+pub use reporting::ReportFormat;
+pub use settings::SettingsArgs;
+pub use sweep::{PaperTable, RunArgs, SweepArgs};
+
+/// pbrl: offline preference-based RL with in-dataset exploration.
+#[derive(Debug, Parser)]
+#[command(name = "pbrl", version, about, long_about = None)]
+pub struct Cli {
+    /// More log output (-v: info, -vv: debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// What to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// The whole comparison on the native point maze (no Python): every built-in method,
+    /// a few seeds, CPU scale; prints the table. Resumable: re-running skips finished cells.
+    Demo(SweepArgs),
+    /// The modular ablation (Fig. 3/8/9): PT, PT (OB), PT (OB + VD), OPRIDE and its centred
+    /// variants.
+    Ablate(SweepArgs),
+    /// Score against the number of queries (Fig. 4).
+    Queries {
+        /// The sweep.
+        #[command(flatten)]
+        sweep: SweepArgs,
+        /// Query budgets.
+        #[arg(long, value_delimiter = ',', default_value = "2,5,10,20")]
+        budgets: Vec<usize>,
+    },
+    /// Tables 1 and 3 of the paper: OPRL, PT, PT+PDS, OPRIDE and True Reward on the Meta-World
+    /// tasks (through the bridge), with the paper's numbers beside ours. Table 2 (AntMaze)
+    /// needs D4RL's files.
+    Table {
+        /// 1 (10 Meta-World tasks), 2 (AntMaze), 3 (30 Meta-World tasks).
+        #[arg(value_enum)]
+        table: PaperTable,
+        /// Results directory (resumable). Default `results/table<N>`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny`.
+        #[arg(long, default_value = "cpu")]
+        scale: oprl_baselines::Scale,
+        /// Changes to the scale's settings.
+        #[command(flatten)]
+        settings: SettingsArgs,
+        /// Seeds per cell (the paper: 5).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Worker threads, one cell each (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        workers: usize,
+    },
+    /// One cell: dataset → queries → reward → IQL → evaluation, into a run directory.
+    Run(RunArgs),
+    /// Generates a dataset: Meta-World (scripted expert + noise, through the bridge) or the
+    /// native point maze; writes the D4RL HDF5 layout (or .npz by extension).
+    #[command(subcommand)]
+    Datagen(DatagenCommand),
+    /// Lists the built-in methods.
+    Methods,
+    /// The Python simulator environment (Meta-World) behind the bridge.
+    #[command(subcommand)]
+    Sim(SimCommand),
+    /// Markdown table (mean ± std over seeds) of a results directory.
+    Report {
+        /// A sweep's directory (`pbrl demo`, `ablate`, `queries`) or the parent of `pbrl run`
+        /// directories (`results/runs`).
+        #[arg(long, default_value = "results/demo")]
+        dir: PathBuf,
+        /// `markdown` (the score table with the paper's numbers beside ours, then the IQM,
+        /// reward diagnostics and time per method) or `latex` (the score table).
+        #[arg(long, value_enum, default_value = "markdown")]
+        format: ReportFormat,
+        /// Also write the plot here as SVG: score against the number of queries (Fig. 4)
+        /// when the results sweep the budget, else the learning curves (Fig. 3 style).
+        #[arg(long)]
+        svg: Option<PathBuf>,
+    },
+    /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
+    Chain(ChainArgs),
+    /// Speed figures, each measured against its baseline in the same run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: &Cli) -> anyhow::Result<()> {
+    match &cli.command {
+        Command::Demo(args) => sweep::sweep(
+            "demo",
+            args,
+            oprl_baselines::MethodConfig::built_in()?,
+            None,
+        ),
+        Command::Ablate(args) => sweep::sweep(
+            "ablate",
+            args,
+            sweep::resolve_methods(&[
+                "pt",
+                "pt-ob",
+                "pt-ob-vd",
+                "opride",
+                "opride-centred",
+                "opride-centred-unweighted",
+                "opride-centred-bernoulli",
+            ])?,
+            None,
+        ),
+        Command::Queries {
+            sweep: args,
+            budgets,
+        } => {
+            anyhow::ensure!(
+                budgets.iter().all(|&b| b >= 1),
+                "--budgets must be at least 1"
+            );
+            sweep::sweep(
+                "queries",
+                args,
+                sweep::resolve_methods(&["opride", "oprl", "pt"])?,
+                Some(budgets),
+            )
+        }
+        Command::Table {
+            table,
+            out,
+            scale,
+            settings,
+            seeds,
+            workers,
+        } => sweep::table(*table, out.as_deref(), *scale, settings, *seeds, *workers),
+        Command::Run(args) => sweep::run_one(args),
+        Command::Datagen(cmd) => datagen::datagen(cmd),
+        Command::Sim(SimCommand::Setup { python }) => {
+            let cache = envs::sim::cache_dir();
+            let py = envs::sim::setup(&cache, python, &|m| eprintln!("pbrl sim setup: {m}"))?;
+            println!("simulator python: {}", py.display());
+            println!("use it with PBRL_SIM_PYTHON={}", py.display());
+            Ok(())
+        }
+        Command::Methods => {
+            let methods = oprl_baselines::MethodConfig::built_in()?;
+            let width = methods.iter().map(|m| m.name.len()).max().unwrap_or(0);
+            for m in methods {
+                println!("{:<width$}  {}", m.name, m.description);
+            }
+            Ok(())
+        }
+        Command::Report { dir, format, svg } => reporting::report(dir, *format, svg.as_deref()),
+        Command::Chain(args) => chain::chain(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    }
+}

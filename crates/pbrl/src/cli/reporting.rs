@@ -1,0 +1,52 @@
+//! `pbrl report`: the tables (and plot) of a results directory.
+
+use std::path::Path;
+
+use anyhow::Context;
+
+use crate::report;
+
+/// What `pbrl report` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReportFormat {
+    /// The score table with the paper's numbers beside ours, then the IQM, reward and
+    /// selection diagnostics and time per method.
+    Markdown,
+    /// The score table as a booktabs `tabular`.
+    Latex,
+}
+
+/// Prints the tables of `dir` in `format`; with `svg`, writes the plot there too.
+pub(super) fn report(dir: &Path, format: ReportFormat, svg: Option<&Path>) -> anyhow::Result<()> {
+    let results = report::load_results(dir)?;
+    anyhow::ensure!(
+        !results.is_empty(),
+        "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
+        dir.display()
+    );
+    let scale = report::scale_label(&results);
+    if format == ReportFormat::Latex {
+        println!("{}", report::latex_table(&results, &scale));
+    } else {
+        println!("{}", report::score_table(&results, &scale));
+        println!("{}", report::aggregate_table(&results));
+        if let Some(t) = report::selection_table(&results) {
+            println!("{t}");
+        }
+        if let Some(t) = report::queries_table(&results) {
+            println!("{t}");
+        }
+    }
+    if let Some(path) = svg {
+        let plot = report::results_svg(&results).ok_or_else(|| {
+            anyhow::anyhow!(
+                "nothing to plot under {}: no method at two or more budgets and no \
+                         learning curve with two or more points",
+                dir.display()
+            )
+        })?;
+        std::fs::write(path, plot).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("plot written to {}", path.display());
+    }
+    Ok(())
+}

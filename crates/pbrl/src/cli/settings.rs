@@ -1,0 +1,90 @@
+//! The settings flags shared by `pbrl run` and every sweep.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+/// Changes to a scale's settings, shared by `run` and the sweeps: a JSON file of
+/// `SettingsOverride` fields, then the flags (which win). Every cell saves what it ran with.
+#[derive(Debug, Clone, Default, Args)]
+pub struct SettingsArgs {
+    /// JSON file of settings overrides (`{"iql_steps": 50000, "segment_length": 100}`;
+    /// unknown fields are rejected).
+    #[arg(long = "settings", value_name = "FILE")]
+    pub file: Option<PathBuf>,
+    /// Query segment length in steps (Fig. 8/9: 100 and 200).
+    #[arg(long)]
+    pub segment_length: Option<usize>,
+    /// Stride between candidate windows (default: half the segment length).
+    #[arg(long)]
+    pub window_stride: Option<usize>,
+    /// Candidate segments subsampled from the dataset's windows (0: all of them).
+    #[arg(long)]
+    pub pool: Option<usize>,
+    /// Reward-model training steps per label gathered.
+    #[arg(long)]
+    pub steps_per_label: Option<usize>,
+    /// Preference pairs per reward-model minibatch.
+    #[arg(long)]
+    pub batch_pairs: Option<usize>,
+    /// Relabelling window: `blocks` or `sliding` (the official PT's).
+    #[arg(long, value_parser = parse_relabel)]
+    pub relabel: Option<oprl_baselines::RelabelMode>,
+    /// IQL gradient steps.
+    #[arg(long)]
+    pub iql_steps: Option<u64>,
+    /// IQL hidden widths (comma-separated, e.g. 256,256).
+    #[arg(long, value_delimiter = ',')]
+    pub iql_hidden: Option<Vec<usize>>,
+    /// IQL standardises observations (true / false).
+    #[arg(long)]
+    pub normalize_observations: Option<bool>,
+    /// Evaluation episodes.
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
+    /// Episodes of generated data.
+    #[arg(long)]
+    pub dataset_episodes: Option<usize>,
+}
+
+fn parse_relabel(s: &str) -> Result<oprl_baselines::RelabelMode, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("expected `blocks` or `sliding`, found `{s}`"))
+}
+
+impl SettingsArgs {
+    /// The overrides: the file's, then the flags'.
+    pub fn overrides(&self) -> anyhow::Result<oprl_baselines::SettingsOverride> {
+        let mut o: oprl_baselines::SettingsOverride = match &self.file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading settings {}", path.display()))?;
+                serde_json::from_str(&text)
+                    .with_context(|| format!("parsing settings {}", path.display()))?
+            }
+            None => Default::default(),
+        };
+        macro_rules! flag {
+            ($($flag:ident => $field:ident),*) => {$(
+                if let Some(v) = &self.$flag {
+                    o.$field = Some(v.clone());
+                }
+            )*};
+        }
+        flag!(
+            segment_length => segment_length,
+            window_stride => window_stride,
+            pool => max_pool,
+            steps_per_label => steps_per_label,
+            batch_pairs => batch_pairs,
+            relabel => relabel,
+            iql_steps => iql_steps,
+            iql_hidden => iql_hidden,
+            normalize_observations => iql_normalize_observations,
+            eval_episodes => eval_episodes,
+            dataset_episodes => dataset_episodes
+        );
+        Ok(o)
+    }
+}

@@ -1,0 +1,262 @@
+//! `pbrl run` and the sweeps (`demo`, `ablate`, `queries`, `table`): one cell, or methods ×
+//! tasks × seeds into a resumable results directory.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+
+use super::settings::SettingsArgs;
+use crate::report;
+
+/// Flags of the sweeps (`pbrl demo`, `ablate`, `queries`).
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Results directory (cells are kept; a re-run resumes). Default `results/<command>`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Scale: `cpu` (reduced; stated in the table header), `paper` or `tiny` (smoke test).
+    #[arg(long, default_value = "cpu")]
+    pub scale: oprl_baselines::Scale,
+    /// Changes to the scale's settings.
+    #[command(flatten)]
+    pub settings: SettingsArgs,
+    /// Seeds per cell.
+    #[arg(long, default_value_t = 2)]
+    pub seeds: u64,
+    /// Tasks (comma-separated).
+    #[arg(long, default_value = "maze-umaze,maze-medium", value_delimiter = ',')]
+    pub tasks: Vec<String>,
+    /// Methods (comma-separated names or .json files; default: every built-in method).
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Vec<String>,
+    /// Worker threads, one cell each (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub workers: usize,
+}
+
+/// Flags of `pbrl run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Method: a built-in name (see `pbrl methods`) or a .json method file.
+    #[arg(long)]
+    pub method: String,
+    /// Task, e.g. `maze-umaze`.
+    #[arg(long, default_value = "maze-umaze")]
+    pub task: String,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Scale: `cpu` (reduced, stated in every report), `paper` or `tiny`.
+    #[arg(long, default_value = "cpu")]
+    pub scale: oprl_baselines::Scale,
+    /// Changes to the scale's settings.
+    #[command(flatten)]
+    pub settings: SettingsArgs,
+    /// Parent directory of the run directory `<out>/<method>__<task>__s<seed>/`.
+    #[arg(long, default_value = "results/runs")]
+    pub out: PathBuf,
+}
+
+/// The paper's tables that run here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PaperTable {
+    /// Table 1: the ten Meta-World tasks.
+    #[value(name = "1")]
+    One,
+    /// Table 2: AntMaze (needs D4RL's files).
+    #[value(name = "2")]
+    Two,
+    /// Table 3: the thirty Meta-World tasks.
+    #[value(name = "3")]
+    Three,
+}
+
+/// `pbrl table N`: OPRL, PT, PT+PDS, OPRIDE and True Reward on the table's tasks.
+pub(super) fn table(
+    table: PaperTable,
+    out: Option<&std::path::Path>,
+    scale: oprl_baselines::Scale,
+    settings: &SettingsArgs,
+    seeds: u64,
+    workers: usize,
+) -> anyhow::Result<()> {
+    let (number, tasks): (u8, &[&str]) = match table {
+        // Table 1 is the first ten rows of Table 3, in the paper's order.
+        PaperTable::One => (1, &oprl_baselines::TABLE_1_TASKS),
+        PaperTable::Three => (3, &oprl_baselines::TABLE_3_TASKS),
+        PaperTable::Two => anyhow::bail!(
+            "table 2 is D4RL AntMaze, whose files cannot be downloaded here: read yours \
+             with datasets::read_d4rl_hdf5 (see the README); the native point-maze \
+             comparison is `pbrl demo`"
+        ),
+    };
+    let args = SweepArgs {
+        out: Some(
+            out.map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(format!("results/table{number}"))),
+        ),
+        scale,
+        settings: settings.clone(),
+        seeds,
+        tasks: tasks.iter().map(|t| t.to_string()).collect(),
+        methods: Vec::new(),
+        workers,
+    };
+    sweep(
+        "table",
+        &args,
+        resolve_methods(&["oprl", "pt", "pt-pds", "opride", "true-reward"])?,
+        None,
+    )
+}
+
+fn one_thread_per_worker(workers: usize) {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let workers = if workers == 0 { cores } else { workers };
+    if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // One single-threaded learner per core beats two threads per learner here; candle
+        // reads this before its first parallel kernel.
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
+pub(super) fn resolve_methods(names: &[&str]) -> anyhow::Result<Vec<oprl_baselines::MethodConfig>> {
+    Ok(names
+        .iter()
+        .map(|m| oprl_baselines::MethodConfig::resolve(m))
+        .collect::<Result<Vec<_>, _>>()?)
+}
+
+pub(super) fn sweep(
+    command: &str,
+    args: &SweepArgs,
+    default_methods: Vec<oprl_baselines::MethodConfig>,
+    budgets: Option<&[usize]>,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(command));
+    let scale = args.scale;
+    let overrides = args.settings.overrides()?;
+    let settings = scale.settings().with(&overrides)?;
+    let mut methods = if args.methods.is_empty() {
+        default_methods
+    } else {
+        args.methods
+            .iter()
+            .map(|m| oprl_baselines::MethodConfig::resolve(m))
+            .collect::<Result<Vec<_>, _>>()?
+    };
+    let tasks = args
+        .tasks
+        .iter()
+        .map(|t| oprl_baselines::Task::parse(t))
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(budgets) = budgets {
+        methods = methods
+            .iter()
+            .flat_map(|m| budgets.iter().map(move |&b| m.with_budget(b)))
+            .collect::<Result<Vec<_>, _>>()?;
+        methods.dedup_by(|a, b| a.name == b.name);
+    }
+    let spec = oprl_baselines::SweepSpec {
+        methods,
+        tasks,
+        seeds: (0..args.seeds).collect(),
+        scale,
+        overrides,
+    };
+    one_thread_per_worker(args.workers);
+    // Simulated tasks' data first, once each, every core generating (cells share it).
+    for task in spec.tasks.iter().filter(|t| t.needs_simulator()) {
+        let t = Instant::now();
+        let (data, success) = task.dataset(&settings)?;
+        eprintln!(
+            "pbrl {command}: {} dataset ready: {} transitions, success rate {:.0}% ({:.0} s)",
+            task.name(),
+            data.len(),
+            100.0 * success,
+            t.elapsed().as_secs_f64()
+        );
+    }
+    let started = Instant::now();
+    let cells = spec.cells().len();
+    eprintln!(
+        "pbrl {command}: {cells} cells ({} methods x {} tasks x {} seeds), scale {}{}, into {}",
+        spec.methods.len(),
+        spec.tasks.len(),
+        spec.seeds.len(),
+        scale.name(),
+        if spec.overrides.is_empty() {
+            String::new()
+        } else {
+            format!(" with {}", spec.overrides.describe())
+        },
+        out.display()
+    );
+    let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
+        eprintln!(
+            "  [{}/{}] {:.0}s elapsed, about {:.0}s left",
+            p.done,
+            p.total,
+            started.elapsed().as_secs_f64(),
+            p.eta_seconds
+        );
+    })?;
+    let table = format!(
+        "{}\n{}{}",
+        report::score_table(&results, &report::scale_label(&results)),
+        report::aggregate_table(&results),
+        report::selection_table(&results)
+            .map(|t| format!("\n{t}"))
+            .unwrap_or_default()
+    );
+    std::fs::write(out.join("table.md"), &table)
+        .with_context(|| format!("writing {}", out.join("table.md").display()))?;
+    println!("{table}");
+    eprintln!(
+        "done in {:.0}s; table in {}",
+        started.elapsed().as_secs_f64(),
+        out.join("table.md").display()
+    );
+    Ok(())
+}
+
+pub(super) fn run_one(args: &RunArgs) -> anyhow::Result<()> {
+    let spec = oprl_baselines::CellSpec {
+        method: oprl_baselines::MethodConfig::resolve(&args.method)?,
+        task: oprl_baselines::Task::parse(&args.task)?,
+        seed: args.seed,
+        scale: args.scale,
+        overrides: args.settings.overrides()?,
+    };
+    spec.settings()?;
+    let dir = args.out.join(spec.id());
+    let r = oprl_baselines::run_cell(&spec, Some(&dir))?;
+    println!(
+        "{} on {} (seed {}, scale {}): score {:.1} (dataset success rate {:.1})",
+        r.spec.method.name,
+        r.spec.task.name(),
+        r.spec.seed,
+        report::scale_label(std::slice::from_ref(&r)),
+        r.score,
+        100.0 * r.data_success_rate
+    );
+    if let Some(d) = &r.reward {
+        println!(
+            "reward model: {} labels, label accuracy {:.2}, held-out pair accuracy {:.2}, correlation with the true reward {:.3}",
+            d.labels, d.label_accuracy, d.pair_accuracy, d.reward_correlation
+        );
+    }
+    let t = r.timings;
+    println!(
+        "time: datagen {:.1}s, queries + reward training {:.1}s, relabel {:.1}s, IQL {:.1}s, evaluation {:.1}s, total {:.1}s",
+        t.datagen, t.queries, t.relabel, t.iql, t.evaluation, t.total
+    );
+    println!("wrote {}", dir.display());
+    Ok(())
+}
