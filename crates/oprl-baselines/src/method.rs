@@ -80,6 +80,15 @@ const BUILT_IN: [(&str, &str); 10] = [
     ("true-reward", include_str!("../methods/true-reward.json")),
 ];
 
+/// The most ensemble members a method may ask for.
+pub const MAX_MEMBERS: usize = 64;
+/// The most queries a method may ask.
+pub const MAX_BUDGET: usize = 10_000;
+/// The most weightings per base segment (RW).
+pub const MAX_WEIGHTINGS: usize = 1_000;
+/// The largest `|D_aug|` (RW).
+pub const MAX_AUGMENTED: usize = 1_000_000;
+
 impl MethodConfig {
     /// Names of the built-in methods, in table order.
     pub fn built_in_names() -> Vec<&'static str> {
@@ -178,6 +187,33 @@ impl MethodConfig {
                     format!("must be at least 1, found {members} / {budget}"),
                 );
             }
+            // Upper bounds: far beyond any experiment, well before an allocation fails.
+            if members > MAX_MEMBERS {
+                return fail(
+                    "members",
+                    format!("must be at most {MAX_MEMBERS}, found {members}"),
+                );
+            }
+            if budget > MAX_BUDGET {
+                return fail(
+                    "budget",
+                    format!("must be at most {MAX_BUDGET} queries, found {budget}"),
+                );
+            }
+            if let QuerySpec::Opride(c) = queries {
+                if let Some(rw) = c.random_weights {
+                    if rw.per_segment > MAX_WEIGHTINGS || rw.pool_size > MAX_AUGMENTED {
+                        return fail(
+                            "queries.random_weights",
+                            format!(
+                                "per_segment must be at most {MAX_WEIGHTINGS} and pool_size at \
+                                 most {MAX_AUGMENTED}, found {} / {}",
+                                rw.per_segment, rw.pool_size
+                            ),
+                        );
+                    }
+                }
+            }
             let needs_ensemble = match queries {
                 QuerySpec::Opride(c) => c.value_difference.is_some() || c.optimism.is_some(),
                 QuerySpec::Oprl { .. } => true,
@@ -230,6 +266,25 @@ mod tests {
         assert!(
             c.random_weights.is_some() && c.optimism == Some(0.1) && c.value_difference.is_some()
         );
+    }
+
+    #[test]
+    fn absurd_sizes_are_rejected_before_anything_is_allocated() {
+        let base = serde_json::to_value(MethodConfig::resolve("opride").unwrap()).unwrap();
+        for (pointer, value, field) in [
+            ("/reward/members", 100_000_000u64, "members"),
+            ("/reward/budget", 100_000, "budget"),
+            (
+                "/reward/queries/random_weights/per_segment",
+                1_000_000_000,
+                "random_weights",
+            ),
+        ] {
+            let mut m = base.clone();
+            *m.pointer_mut(pointer).unwrap() = value.into();
+            let e = MethodConfig::parse(&m.to_string(), "test").expect_err(pointer);
+            assert!(e.to_string().contains(field), "{e}");
+        }
     }
 
     #[test]

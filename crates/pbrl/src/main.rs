@@ -8,7 +8,7 @@ use clap::Parser;
 /// (glibc's malloc maps and unmaps large buffers, and every fresh page costs a fault).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-use pbrl::cli::{run, Cli};
+use pbrl::cli::{is_closed_pipe, run, Cli};
 
 /// The allocator's one setting: freed memory stays mapped for reuse.
 mod allocator {
@@ -51,6 +51,7 @@ fn main() -> ExitCode {
         .init();
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if is_closed_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -193,6 +193,45 @@ fn settings_overrides_are_checked_saved_and_shown() {
 }
 
 #[test]
+fn a_closed_pipe_ends_quietly_and_a_full_disk_is_a_plain_error() {
+    use std::process::Stdio;
+    // The reader goes away before the writer writes (as `head` closes the pipe once it has
+    // its line): the write fails with a broken pipe, which must end the command quietly.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .arg("methods")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.is_empty(),
+        "{:?}: {err}",
+        o.status
+    );
+
+    if std::path::Path::new("/dev/full").exists() {
+        let full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+            .arg("methods")
+            .stdout(full)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{err}");
+        assert!(
+            err.contains("writing to standard output") && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
 fn help_texts_match_their_snapshots() {
     let o = pbrl(&["chain", "--help"]);
     insta::assert_snapshot!("chain_help", String::from_utf8(o.stdout).unwrap());

@@ -74,7 +74,7 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::OprideSelection { members } => {
             anyhow::ensure!(*members >= 1, "--members must be at least 1");
-            println!("{}", crate::bench::opride_selection(*members)?);
+            say!("{}", crate::bench::opride_selection(*members)?);
             Ok(())
         }
         BenchCommand::Sim {
@@ -87,7 +87,7 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
                 *steps >= 1 && *batch >= 1,
                 "--steps and --batch must be at least 1"
             );
-            println!(
+            say!(
                 "{}",
                 crate::bench::sim(task, *steps, *batch, *eval_episodes)?
             );
@@ -98,7 +98,7 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
                 *steps >= 1 && *agents >= 1,
                 "--steps and --agents must be at least 1"
             );
-            println!("{}", crate::bench::iql(*steps, *agents)?);
+            say!("{}", crate::bench::iql(*steps, *agents)?);
             Ok(())
         }
         BenchCommand::RewardModel(a) => {
@@ -113,7 +113,7 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
                 a.only.as_deref(),
                 a.torch_compile,
             )?;
-            println!("{report}");
+            say!("{report}");
             if let Some(path) = &a.out {
                 std::fs::write(path, &report)
                     .with_context(|| format!("writing {}", path.display()))?;

@@ -126,8 +126,8 @@ pub(super) fn chain(args: &ChainArgs) -> anyhow::Result<()> {
         let results = run_chain_figure(figure, &base, args.threads)?;
         let dir = args.out.join(format!("fig-{}", figure.id()));
         let written = report::write_figure(&results, &dir)?;
-        println!("{}", report::markdown(&results));
-        println!(
+        say!("{}", report::markdown(&results));
+        say!(
             "wrote {}, {}, {}, {} ({:.1} s)\n",
             written.json.display(),
             written.csv.display(),

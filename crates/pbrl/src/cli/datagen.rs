@@ -101,15 +101,15 @@ pub(super) fn datagen(cmd: &DatagenCommand) -> anyhow::Result<()> {
         }
     };
     write_dataset(&ds, &out)?;
-    println!("recipe: {}", ds.metadata().recipe["config"]);
-    println!(
+    say!("recipe: {}", ds.metadata().recipe["config"]);
+    say!(
         "{} transitions in {} episodes, success rate {:.1}% (success at any step), content hash {}",
         ds.len(),
         ds.num_episodes(),
         100.0 * success,
         ds.hash()
     );
-    println!(
+    say!(
         "wrote {} in {:.1}s",
         out.display(),
         started.elapsed().as_secs_f64()

@@ -1,6 +1,17 @@
 //! Command-line interface of `pbrl`: the top-level flags and the dispatch here, each
 //! subcommand family's flags and driver in a module of its own.
 
+/// `println!` that returns an error instead of panicking when standard output is closed
+/// (`pbrl report | head -1`) or full (`> /dev/full`); `main` ends quietly on the first and
+/// reports the second.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        use anyhow::Context as _;
+        writeln!(std::io::stdout().lock(), $($arg)*).context("writing to standard output")?
+    }};
+}
+
 mod bench;
 mod chain;
 mod datagen;
@@ -105,6 +116,15 @@ pub enum Command {
     Bench(BenchCommand),
 }
 
+/// Whether `e` is a write to a pipe whose reader has gone (as `head` closes it): not a
+/// failure of the command, which ends quietly.
+pub fn is_closed_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
@@ -156,15 +176,15 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Sim(SimCommand::Setup { python }) => {
             let cache = envs::sim::cache_dir();
             let py = envs::sim::setup(&cache, python, &|m| eprintln!("pbrl sim setup: {m}"))?;
-            println!("simulator python: {}", py.display());
-            println!("use it with PBRL_SIM_PYTHON={}", py.display());
+            say!("simulator python: {}", py.display());
+            say!("use it with PBRL_SIM_PYTHON={}", py.display());
             Ok(())
         }
         Command::Methods => {
             let methods = oprl_baselines::MethodConfig::built_in()?;
             let width = methods.iter().map(|m| m.name.len()).max().unwrap_or(0);
             for m in methods {
-                println!("{:<width$}  {}", m.name, m.description);
+                say!("{:<width$}  {}", m.name, m.description);
             }
             Ok(())
         }

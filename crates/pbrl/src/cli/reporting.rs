@@ -26,15 +26,15 @@ pub(super) fn report(dir: &Path, format: ReportFormat, svg: Option<&Path>) -> an
     );
     let scale = report::scale_label(&results);
     if format == ReportFormat::Latex {
-        println!("{}", report::latex_table(&results, &scale));
+        say!("{}", report::latex_table(&results, &scale));
     } else {
-        println!("{}", report::score_table(&results, &scale));
-        println!("{}", report::aggregate_table(&results));
+        say!("{}", report::score_table(&results, &scale));
+        say!("{}", report::aggregate_table(&results));
         if let Some(t) = report::selection_table(&results) {
-            println!("{t}");
+            say!("{t}");
         }
         if let Some(t) = report::queries_table(&results) {
-            println!("{t}");
+            say!("{t}");
         }
     }
     if let Some(path) = svg {

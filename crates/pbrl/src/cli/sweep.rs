@@ -217,7 +217,7 @@ pub(super) fn sweep(
     );
     std::fs::write(out.join("table.md"), &table)
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
-    println!("{table}");
+    say!("{table}");
     eprintln!(
         "done in {:.0}s; table in {}",
         started.elapsed().as_secs_f64(),
@@ -237,7 +237,7 @@ pub(super) fn run_one(args: &RunArgs) -> anyhow::Result<()> {
     spec.settings()?;
     let dir = args.out.join(spec.id());
     let r = oprl_baselines::run_cell(&spec, Some(&dir))?;
-    println!(
+    say!(
         "{} on {} (seed {}, scale {}): score {:.1} (dataset success rate {:.1})",
         r.spec.method.name,
         r.spec.task.name(),
@@ -247,16 +247,16 @@ pub(super) fn run_one(args: &RunArgs) -> anyhow::Result<()> {
         100.0 * r.data_success_rate
     );
     if let Some(d) = &r.reward {
-        println!(
+        say!(
             "reward model: {} labels, label accuracy {:.2}, held-out pair accuracy {:.2}, correlation with the true reward {:.3}",
             d.labels, d.label_accuracy, d.pair_accuracy, d.reward_correlation
         );
     }
     let t = r.timings;
-    println!(
+    say!(
         "time: datagen {:.1}s, queries + reward training {:.1}s, relabel {:.1}s, IQL {:.1}s, evaluation {:.1}s, total {:.1}s",
         t.datagen, t.queries, t.relabel, t.iql, t.evaluation, t.total
     );
-    println!("wrote {}", dir.display());
+    say!("wrote {}", dir.display());
     Ok(())
 }
