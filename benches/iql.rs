@@ -2,8 +2,8 @@
 //! comparison with ratios and the PyTorch reference is `pbrl bench iql`).
 
 use criterion::Criterion;
+use datasets::testing::synthetic_dataset;
 use offline_rl::{Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource};
-use pbrl::bench::synthetic_dataset;
 
 /// Registers the IQL benchmarks.
 pub fn bench(c: &mut Criterion) {

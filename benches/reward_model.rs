@@ -1,7 +1,7 @@
 //! Reward-model training steps at small sizes (the full grid is `pbrl bench reward-model`).
 
 use criterion::{black_box, Criterion};
-use pbrl::bench::{synthetic_dataset, synthetic_labels};
+use datasets::testing::{synthetic_dataset, synthetic_labels};
 use pref_model::{
     MlpConfig, MlpRewardModel, NeuralConfig, PreferenceLearner, TrainConfig, TransformerConfig,
     TransformerRewardModel,

@@ -1,0 +1,183 @@
+//! `pbrl bench iql`: IQL updates/s, batched against sequential agents, FLOP rate against the
+//! machine's sgemm, and the PyTorch reference.
+
+use std::fmt::Write;
+use std::time::Instant;
+
+use datasets::OfflineDataset;
+
+use super::*;
+
+/// Analytic multiply–add FLOPs of one IQL step of one agent (forward passes of the target
+/// critics and both value passes, forward and backward of critics, value and actor;
+/// backward = weight gradients everywhere plus input gradients of all but the first layer).
+pub fn iql_step_flops(obs: usize, act: usize, hidden: &[usize], batch: usize) -> f64 {
+    use nn_kernels::MlpShape;
+    let bwd = |s: &MlpShape| {
+        let w = s.widths();
+        let dw: f64 = w
+            .windows(2)
+            .map(|p| 2.0 * (p[0] * p[1] * batch) as f64)
+            .sum();
+        let dx: f64 = w
+            .windows(2)
+            .skip(1)
+            .map(|p| 2.0 * (p[0] * p[1] * batch) as f64)
+            .sum();
+        dw + dx
+    };
+    let q = MlpShape::new(obs + act, hidden, 1);
+    let v = MlpShape::new(obs, hidden, 1);
+    let a = MlpShape::new(obs, hidden, act);
+    let fwd = |s: &MlpShape| s.forward_flops(batch);
+    2.0 * fwd(&q) + 2.0 * fwd(&v) + 2.0 * (fwd(&q) + bwd(&q)) + bwd(&v) + fwd(&a) + bwd(&a)
+}
+
+pub(super) fn iql_agents(
+    agents: usize,
+    ds: &OfflineDataset,
+    seed: u64,
+) -> anyhow::Result<offline_rl::Iql> {
+    let config = offline_rl::IqlConfig {
+        seed,
+        ..offline_rl::IqlConfig::metaworld()
+    };
+    let data = offline_rl::IqlData::new(ds, offline_rl::RewardSource::Dataset, &config)?;
+    Ok(offline_rl::Iql::new(config, data, agents)?)
+}
+
+/// Seconds per step of `agents` batched IQL agents, after `warmup` steps.
+pub(super) fn iql_seconds_per_step(
+    agents: usize,
+    threads: usize,
+    ds: &OfflineDataset,
+    steps: usize,
+) -> anyhow::Result<f64> {
+    use offline_rl::OfflineAlgorithm;
+    let mut iql = iql_agents(agents, ds, 1)?;
+    iql.set_threads(threads);
+    for _ in 0..steps.div_ceil(10).max(3) {
+        iql.step()?;
+    }
+    let t = Instant::now();
+    iql.steps(steps as u64)?;
+    Ok(t.elapsed().as_secs_f64() / steps as f64)
+}
+
+/// The PyTorch reference's updates/s (eager, compiled) when `torch` is importable.
+pub(super) fn pytorch_iql_reference(steps: usize) -> Option<(f64, Option<f64>)> {
+    let args = [
+        "--steps".to_string(),
+        steps.to_string(),
+        "--threads".into(),
+        "1".into(),
+    ];
+    let v = pytorch_reference("iql_step.py", &args)?;
+    Some((
+        v["eager_updates_per_s"].as_f64()?,
+        v["compiled_updates_per_s"].as_f64(),
+    ))
+}
+
+/// `pbrl bench iql`: updates/s at the Meta-World sizes for K = 1 and K batched agents, the
+/// same K run sequentially, two single-threaded agents on two cores, the FLOP rate against
+/// the machine's sgemm rate, and the PyTorch reference when `torch` is importable.
+pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
+    let ds = synthetic_dataset(20, 7)?;
+    let gflops = nn_kernels::measure_sgemm_gflops(1024, 1.0);
+    let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
+    // Three interleaved rounds, medians: this VM's speed drifts by ±20% over a minute.
+    let kn = steps.div_ceil(agents).max(20);
+    let (mut t1s, mut tks, mut tk2s, mut twos) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..3 {
+        t1s.push(iql_seconds_per_step(1, 1, &ds, steps)?);
+        tks.push(iql_seconds_per_step(agents, 1, &ds, kn)?);
+        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn)?);
+        let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
+            let handles: Vec<_> = (0..2)
+                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .map_err(|_| anyhow::anyhow!("bench thread panicked"))?
+                })
+                .collect()
+        })?;
+        twos.push(per_thread.iter().map(|t| 1.0 / t).sum::<f64>());
+    }
+    let (t1, tk, tk2, two_core) = (
+        median(&mut t1s),
+        median(&mut tks),
+        median(&mut tk2s),
+        median(&mut twos),
+    );
+    let mut r = String::new();
+    writeln!(r, "IQL update at Meta-World sizes: obs {OBS}, act {ACT}, batch 256, 2x256 ReLU, twin Q + V + actor")?;
+    writeln!(
+        r,
+        "machine sgemm (1024^2, 1 thread): {gflops:.1} GFLOP/s; one IQL step = {:.0} MFLOP",
+        flops / 1e6
+    )?;
+    writeln!(
+        r,
+        "medians of 3 interleaved rounds; {steps} timed updates per K = 1 run, {kn} per agent for K = {agents}"
+    )?;
+    writeln!(r)?;
+    writeln!(
+        r,
+        "| configuration | updates/s (agent-steps) | GFLOP/s | % of sgemm |"
+    )?;
+    writeln!(r, "|---|---|---|---|")?;
+    let row = |r: &mut String, name: &str, ups: f64| -> std::fmt::Result {
+        writeln!(
+            r,
+            "| {name} | {ups:.1} | {:.1} | {:.0}% |",
+            ups * flops / 1e9,
+            100.0 * ups * flops / 1e9 / gflops
+        )
+    };
+    row(&mut r, "K = 1, one thread", 1.0 / t1)?;
+    row(
+        &mut r,
+        &format!("K = {agents} batched, one thread"),
+        agents as f64 / tk,
+    )?;
+    row(
+        &mut r,
+        &format!("K = {agents} batched, two threads"),
+        agents as f64 / tk2,
+    )?;
+    row(
+        &mut r,
+        &format!("K = {agents} as {agents} sequential K = 1 runs"),
+        1.0 / t1,
+    )?;
+    row(&mut r, "2 x (K = 1), one agent per core", two_core)?;
+    writeln!(r)?;
+    writeln!(
+        r,
+        "K = {agents} batched vs {agents} sequential K = 1 runs: {:.2}x on one thread, {:.2}x on two",
+        agents as f64 * t1 / tk,
+        agents as f64 * t1 / tk2
+    )?;
+    writeln!(
+        r,
+        "two cores (one agent each) vs one: {:.2}x",
+        two_core * t1
+    )?;
+    match pytorch_iql_reference(steps) {
+        Some((eager, compiled)) => {
+            writeln!(r, "PyTorch reference (same invocation, 1 thread): eager {eager:.1} updates/s -> ours {:.2}x", 1.0 / t1 / eager)?;
+            if let Some(c) = compiled {
+                writeln!(r, "PyTorch torch.compile: {c:.1} updates/s -> ours {:.2}x", 1.0 / t1 / c)?;
+            }
+        }
+        None => writeln!(
+            r,
+            "PyTorch reference: not run (`torch` not importable by `python3`; see benches/reference/README.md)"
+        )?,
+    }
+    Ok(r)
+}

@@ -1,0 +1,109 @@
+//! `pbrl bench`: speed figures measured in one invocation, each against its baseline.
+//! One module per benchmark; the helpers they share (timing, threads, the PyTorch
+//! references' runner) here.
+
+mod iql;
+mod opride_selection;
+mod reward_model;
+mod sim;
+
+pub use iql::{iql, iql_step_flops};
+pub use opride_selection::opride_selection;
+pub use reward_model::reward_model;
+pub use sim::sim;
+
+use reward_model::bench_model;
+
+use std::time::Instant;
+
+use datasets::{OfflineDataset, PreferenceSet};
+use pref_model::{
+    MemberNet, PreferenceLearner, RelabelConfig, RelabelWindow, TrainConfig, TransformerConfig,
+};
+
+/// Meta-World observation and action widths and episode length.
+const OBS: usize = datasets::testing::METAWORLD_SHAPE.0;
+const ACT: usize = datasets::testing::METAWORLD_SHAPE.1;
+const EPISODE: usize = datasets::testing::METAWORLD_SHAPE.2;
+
+pub use datasets::testing::{synthetic_dataset, synthetic_labels};
+
+fn train(steps: usize, pairs: usize) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch_pairs: pairs,
+        eval_every: usize::MAX,
+        ..TrainConfig::default()
+    }
+}
+
+/// Seconds per training step of `members` batched members, measured over `steps` steps after
+/// one warm-up step. A fit also scores its labels once after training (its report); that
+/// fixed cost is taken out by timing a fit of one step and one of `1 + steps` and dividing
+/// the difference, so the figure is the step alone, as the PyTorch reference times it.
+fn seconds_per_step<N: MemberNet>(
+    net: &N::Config,
+    members: usize,
+    ds: &OfflineDataset,
+    labels: &PreferenceSet,
+    steps: usize,
+) -> anyhow::Result<f64> {
+    let mut model = bench_model::<N>(net.clone(), members, train(1, labels.len()))?;
+    model.fit(ds, labels)?;
+    let t = Instant::now();
+    model.fit(ds, labels)?;
+    let one = t.elapsed().as_secs_f64();
+    *model.train_config_mut() = train(1 + steps, labels.len());
+    let t = Instant::now();
+    model.fit(ds, labels)?;
+    Ok((t.elapsed().as_secs_f64() - one).max(0.0) / steps as f64)
+}
+
+/// The median of `v` (the upper one for an even count); `v` is sorted in place.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Sizes candle's own worker pool to one thread, unless `CANDLE_NUM_THREADS` says otherwise,
+/// and returns the threads it has. candle runs elementwise kernels of 64K elements or more
+/// on that pool, which it sizes once per process (from `CANDLE_NUM_THREADS`, else
+/// `RAYON_NUM_THREADS`, else the cores), whatever rayon pool the caller runs in: left at its
+/// default, a "1 thread" step would borrow the second core for them, against a PyTorch
+/// reference held to one thread. Has an effect only before candle's first such kernel.
+fn candle_elementwise_threads() -> usize {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    candle_core::utils::barrier_pool().n_workers() + 1
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
+/// parallelism from the pool they run in), each flushing denormals as training does on its
+/// own thread.
+fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .start_handler(|_| nn_kernels::flush_denormals())
+        .build()?;
+    Ok(pool.install(f))
+}
+
+/// Runs a PyTorch reference script under `benches/reference/` with `PBRL_PYTHON` (default
+/// `python3`); its JSON line, or `None` when torch is missing or the script fails.
+fn pytorch_reference(script: &str, args: &[String]) -> Option<serde_json::Value> {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../benches/reference")
+        .join(script);
+    let out = std::process::Command::new(
+        std::env::var("PBRL_PYTHON").unwrap_or_else(|_| "python3".into()),
+    )
+    .arg(&script)
+    .args(args)
+    .output()
+    .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}

@@ -1,0 +1,294 @@
+//! `pbrl bench reward-model`: reward-model training steps/s and relabelling throughput,
+//! ours against the PyTorch reference in interleaved rounds.
+
+use std::fmt::Write;
+use std::time::Instant;
+
+use datasets::{OfflineDataset, PreferenceSet};
+use pref_model::{
+    relabel_rewards, MemberNet, MlpConfig, MlpNet, NeuralConfig, NeuralRewardModel, TransformerNet,
+};
+
+use super::*;
+
+/// One model family measured by the reward-model bench.
+pub(super) struct Family {
+    name: &'static str,
+    /// The model's name in `benches/reference/reward_step.py`.
+    torch: &'static str,
+    run: fn(usize, &OfflineDataset, &PreferenceSet, usize) -> anyhow::Result<f64>,
+    relabel: fn(&OfflineDataset) -> anyhow::Result<f64>,
+}
+
+pub(super) fn mlp_step(
+    m: usize,
+    ds: &OfflineDataset,
+    l: &PreferenceSet,
+    s: usize,
+) -> anyhow::Result<f64> {
+    seconds_per_step::<MlpNet>(&MlpConfig::default(), m, ds, l, s)
+}
+
+pub(super) fn pt_step(
+    m: usize,
+    ds: &OfflineDataset,
+    l: &PreferenceSet,
+    s: usize,
+) -> anyhow::Result<f64> {
+    let c = TransformerConfig {
+        max_episode_steps: EPISODE,
+        ..TransformerConfig::paper()
+    };
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+}
+
+pub(super) fn pt_cpu_step(
+    m: usize,
+    ds: &OfflineDataset,
+    l: &PreferenceSet,
+    s: usize,
+) -> anyhow::Result<f64> {
+    let c = TransformerConfig {
+        max_episode_steps: EPISODE,
+        ..TransformerConfig::cpu()
+    };
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+}
+
+/// A Meta-World-sized model of `members` members, seed 0.
+pub(super) fn bench_model<N: MemberNet>(
+    net: N::Config,
+    members: usize,
+    train: TrainConfig,
+) -> anyhow::Result<NeuralRewardModel<N>> {
+    let config = NeuralConfig {
+        net,
+        members,
+        seed: 0,
+        aggregate: Default::default(),
+        train,
+    };
+    Ok(NeuralRewardModel::<N>::new(config, OBS, ACT)?)
+}
+
+/// Transitions relabelled per second (blocks of 100 steps).
+pub(super) fn relabel_speed<N: MemberNet>(
+    net: N::Config,
+    ds: &OfflineDataset,
+) -> anyhow::Result<f64> {
+    let model = bench_model::<N>(net, 1, TrainConfig::default())?;
+    let cfg = RelabelConfig {
+        window: RelabelWindow::Blocks { length: 100 },
+        chunk: 64,
+    };
+    let t = Instant::now();
+    let r = relabel_rewards(&model, ds, &cfg)?;
+    Ok(r.len() as f64 / t.elapsed().as_secs_f64())
+}
+
+pub(super) fn mlp_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<MlpNet>(MlpConfig::default(), ds)
+}
+
+pub(super) fn pt_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<TransformerNet>(
+        TransformerConfig {
+            max_episode_steps: EPISODE,
+            ..TransformerConfig::paper()
+        },
+        ds,
+    )
+}
+
+pub(super) fn pt_cpu_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
+    relabel_speed::<TransformerNet>(
+        TransformerConfig {
+            max_episode_steps: EPISODE,
+            ..TransformerConfig::cpu()
+        },
+        ds,
+    )
+}
+
+pub(super) const FAMILIES: [Family; 3] = [
+    Family {
+        name: "MLP 3×256",
+        torch: "mlp",
+        run: mlp_step,
+        relabel: mlp_relabel,
+    },
+    Family {
+        name: "PT paper (256, 1 layer, 4 heads)",
+        torch: "pt",
+        run: pt_step,
+        relabel: pt_relabel,
+    },
+    Family {
+        name: "PT cpu preset (64, 1 layer, 2 heads)",
+        torch: "pt-cpu",
+        run: pt_cpu_step,
+        relabel: pt_cpu_relabel,
+    },
+];
+
+/// The PyTorch reference's eager seconds per step (and compiled, when asked and it works).
+pub(super) fn pytorch_reward_reference(
+    model: &str,
+    pairs: usize,
+    length: usize,
+    steps: usize,
+    compile: bool,
+) -> Option<(f64, Option<f64>)> {
+    let mut args: Vec<String> = [
+        "--model",
+        model,
+        "--pairs",
+        &pairs.to_string(),
+        "--length",
+        &length.to_string(),
+        "--steps",
+        &steps.to_string(),
+        "--threads",
+        "1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if compile {
+        args.push("--compile".into());
+    }
+    let v = pytorch_reference("reward_step.py", &args)?;
+    Some((
+        v["eager_s_per_step"].as_f64()?,
+        v["compiled_s_per_step"].as_f64(),
+    ))
+}
+
+/// Runs the reward-model bench and returns its Markdown report: for every model and size,
+/// our step on one thread and on all threads, and the PyTorch reference (one thread, eager
+/// and with `compile` torch.compile) measured in the same invocation.
+pub fn reward_model(
+    steps: usize,
+    rounds: usize,
+    members: usize,
+    only: Option<&str>,
+    compile: bool,
+) -> anyhow::Result<String> {
+    let elementwise = candle_elementwise_threads();
+    let ds = synthetic_dataset(40, 1)?;
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# Reward-model speed\n\nobs 39, act 4 (Meta-World), AdamW; {steps} timed steps after one warm-up \
+         (a fit's fixed cost, scoring its labels once, taken out by differencing two fits); \
+         medians of {rounds} interleaved rounds (ours, then PyTorch, in each); \
+         {threads} CPU threads available; candle CPU backend with pbrl's fused ops; candle's \
+         own pool for large elementwise kernels: {elementwise} thread(s) in every column. \
+         PyTorch: benches/reference/reward_step.py, one thread, same invocation.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| model | pairs × length | ours, 1 thread (s/step) | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled, 1 thread | PyTorch eager / ours, 1 thread (range over rounds) |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    let families: Vec<&Family> = FAMILIES
+        .iter()
+        .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
+        .collect();
+    let mut torch_missing = false;
+    for f in &families {
+        for (pairs, length) in [(10, 50), (64, 50), (10, 100), (64, 100)] {
+            let labels = synthetic_labels(&ds, pairs, length, 2)?;
+            // Interleaved rounds, medians: this VM's speed drifts by ±20% over minutes, so
+            // each round times ours and PyTorch's back to back.
+            let (mut ones, mut alls, mut eagers, mut compileds, mut ratios) =
+                (vec![], vec![], vec![], vec![], vec![]);
+            for _ in 0..rounds {
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps))??;
+                ones.push(one);
+                alls.push((f.run)(1, &ds, &labels, steps)?);
+                if let Some((e, c)) =
+                    pytorch_reward_reference(f.torch, pairs, length, steps, compile)
+                {
+                    eagers.push(e);
+                    ratios.push(e / one);
+                    compileds.extend(c);
+                }
+            }
+            torch_missing |= eagers.is_empty();
+            let (one, all) = (median(&mut ones), median(&mut alls));
+            let cell = |v: &mut Vec<f64>| {
+                if v.is_empty() {
+                    "not run".to_string()
+                } else {
+                    format!("{:.4}", median(v))
+                }
+            };
+            let (eager, compiled) = (cell(&mut eagers), cell(&mut compileds));
+            let ratio = if ratios.is_empty() {
+                "—".to_string()
+            } else {
+                ratios.sort_by(f64::total_cmp);
+                format!(
+                    "{:.2}× ({:.2}–{:.2})",
+                    median(&mut ratios),
+                    ratios[0],
+                    ratios[ratios.len() - 1]
+                )
+            };
+            let _ = writeln!(
+                out,
+                "| {} | {pairs} × {length} | {one:.4} | {all:.4} | {eager} | {compiled} | {ratio} |",
+                f.name,
+            );
+            eprintln!(
+                "{} {pairs}×{length}: ours {one:.4} s/step (1 thread), {all:.4} ({threads}); PyTorch eager {eager}; ratio {ratio}",
+                f.name,
+            );
+        }
+    }
+    if torch_missing {
+        let _ = writeln!(
+            out,
+            "\nPyTorch reference: not run (`torch` not importable by `python3` or PBRL_PYTHON; see benches/reference/README.md)"
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n## {members} batched members against {members} sequential members (10 pairs × 50)\n"
+    );
+    let _ = writeln!(
+        out,
+        "| model | batched s / step | sequential s / step | speed-up |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|");
+    let labels = synthetic_labels(&ds, 10, 50, 3)?;
+    for f in &families {
+        let batched = (f.run)(members, &ds, &labels, steps)?;
+        let single = (f.run)(1, &ds, &labels, steps)?;
+        let sequential = single * members as f64;
+        let _ = writeln!(
+            out,
+            "| {} | {batched:.4} | {sequential:.4} | {:.2}× |",
+            f.name,
+            sequential / batched
+        );
+        eprintln!(
+            "{} ensemble: batched {batched:.4}, sequential {sequential:.4}",
+            f.name
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n## Relabelling throughput (windows of 100 steps, {} transitions)\n",
+        ds.len()
+    );
+    let _ = writeln!(out, "| model | transitions / s | segments of 100 / s |");
+    let _ = writeln!(out, "|---|---|---|");
+    for f in &families {
+        let tps = (f.relabel)(&ds)?;
+        let _ = writeln!(out, "| {} | {tps:.0} | {:.1} |", f.name, tps / 100.0);
+    }
+    Ok(out)
+}
