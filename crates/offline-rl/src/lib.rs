@@ -27,7 +27,7 @@ pub mod checkpoint;
 pub mod error;
 pub mod iql;
 pub mod pevi;
-pub mod relabel;
+pub mod reward_normalization;
 
 #[cfg(test)]
 mod tests_iql;
@@ -40,4 +40,4 @@ pub use iql::{ActorSchedule, Iql, IqlConfig, IqlData, IqlLosses, IqlPolicy, Rewa
 pub use pevi::{
     ChainFeatures, LinearFeatures, LinearTransition, PeviConfig, PeviData, PeviSolution, Truncation,
 };
-pub use relabel::{relabel, ReturnRangeParams, RewardNormalization};
+pub use reward_normalization::{relabel, ReturnRangeParams, RewardNormalization};

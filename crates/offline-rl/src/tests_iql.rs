@@ -6,7 +6,7 @@ use nn_kernels::SplitMix64;
 
 use crate::algorithm::{train, NoHooks, OfflineAlgorithm, Policy, TrainLoopConfig};
 use crate::iql::{advantage_weight, expectile_loss, Iql, IqlConfig, IqlData, RewardSource};
-use crate::relabel::RewardNormalization;
+use crate::reward_normalization::RewardNormalization;
 
 /// A 2-D point that moves by `0.1·a` inside `[-1, 1]²`; reward `−‖s′‖` (reach the origin).
 struct PointNav;

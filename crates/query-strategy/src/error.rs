@@ -22,6 +22,16 @@ pub enum Error {
     /// An error from a reward model.
     #[error(transparent)]
     Model(#[from] pref_model::Error),
+    /// The person labelling could not be asked or could not answer (their terminal failed or
+    /// closed); the answers given so far are kept.
+    #[error("labeller: {problem}")]
+    Labeller {
+        /// What happened.
+        problem: String,
+        /// The terminal's error, where there was one.
+        #[source]
+        source: Option<std::io::Error>,
+    },
     /// An error raised by a query-loop observer (evaluation, logging).
     #[error("query-loop observer: {0}")]
     Observer(Box<dyn std::error::Error + Send + Sync>),

@@ -57,7 +57,10 @@ impl<R: BufRead, W: Write> HumanTeacher<R, W> {
             mean(view.observations()),
             mean(view.actions())
         )
-        .map_err(|e| Error::Pool(format!("writing the prompt: {e}")))
+        .map_err(|e| Error::Labeller {
+            problem: "writing the prompt".into(),
+            source: Some(e),
+        })
     }
 }
 
@@ -72,7 +75,10 @@ impl<R: BufRead, W: Write> Teacher for HumanTeacher<R, W> {
         pair: &PreferencePair,
         _rng: &mut StdRng,
     ) -> Result<Answer> {
-        let io = |e: std::io::Error| Error::Pool(format!("talking to the labeller: {e}"));
+        let io = |e: std::io::Error| Error::Labeller {
+            problem: "talking to the terminal".into(),
+            source: Some(e),
+        };
         writeln!(self.output, "Which segment is better?").map_err(io)?;
         self.describe(dataset, "1", &pair.first)?;
         self.describe(dataset, "2", &pair.second)?;
@@ -81,9 +87,10 @@ impl<R: BufRead, W: Write> Teacher for HumanTeacher<R, W> {
             self.output.flush().map_err(io)?;
             let mut line = String::new();
             if self.input.read_line(&mut line).map_err(io)? == 0 {
-                return Err(Error::Pool(
-                    "the labeller closed the input; answers so far are kept".into(),
-                ));
+                return Err(Error::Labeller {
+                    problem: "the input was closed; answers so far are kept".into(),
+                    source: None,
+                });
             }
             match line.trim() {
                 "1" => return Ok(Answer::Label(PreferenceLabel::First)),
@@ -129,11 +136,9 @@ mod tests {
                 Answer::Label(PreferenceLabel::First)
             ]
         );
-        assert!(t
-            .answer(&ds, &pair, &mut rng)
-            .unwrap_err()
-            .to_string()
-            .contains("closed the input"));
+        let e = t.answer(&ds, &pair, &mut rng).unwrap_err();
+        assert!(matches!(e, Error::Labeller { .. }), "{e}");
+        assert!(e.to_string().contains("input was closed"), "{e}");
         assert_eq!(t.name(), "human:ada");
         let shown = String::from_utf8(out).unwrap();
         assert!(

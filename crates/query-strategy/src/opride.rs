@@ -25,7 +25,7 @@ use crate::weights::WeightScheme;
 #[serde(rename_all = "snake_case")]
 pub enum VdForm {
     /// Eq. 9: `|(Ṽ_i(x¹) − Ṽ_j(x¹)) − (Ṽ_i(x²) − Ṽ_j(x²))|`, the members' disagreement about
-    /// the pair's value difference (the default; see PAPER.md on the typo).
+    /// the pair's value difference (the default; see the book's paper notes on the typo).
     #[default]
     Eq9,
     /// Eq. 13 as printed: `|(Ṽ_i(x¹) − Ṽ_j(x²)) − (Ṽ_i(x²) − Ṽ_j(x¹))|`, which expands to a

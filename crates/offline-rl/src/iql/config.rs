@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::relabel::{ReturnRangeParams, RewardNormalization};
+use crate::reward_normalization::{ReturnRangeParams, RewardNormalization};
 
 /// How the actor's learning rate evolves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

@@ -1,5 +1,6 @@
-//! Relabelling a dataset with learned rewards, and the reward normalisation schemes applied
-//! before offline RL (the scheme is part of the method: it is recorded with every run).
+//! Rewards for offline RL: a dataset relabelled with learned rewards, and the normalisation
+//! schemes applied before training (the scheme is part of the method: it is recorded with
+//! every run). Not to be confused with `pref-model`'s relabelling, which computes the rewards.
 
 use serde::{Deserialize, Serialize};
 
