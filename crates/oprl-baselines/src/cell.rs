@@ -69,8 +69,9 @@ pub struct RewardDiagnostics {
     pub reward_correlation: f64,
     /// Held-out ranking accuracy: over up to 1000 seeded random pairs of candidate segments
     /// whose true returns differ, the fraction the relabelled reward orders like the true
-    /// one. Unlike `label_accuracy` it is not measured on the training labels.
-    #[serde(default)]
+    /// one. Unlike `label_accuracy` it is not measured on the training labels. NaN in results
+    /// of versions that did not measure it (reports show "–").
+    #[serde(default = "not_recorded")]
     pub pair_accuracy: f64,
     /// The Bradley–Terry loss on the labels after each round's refit (query-loop methods;
     /// OPRL's schedule reports only the final fit): whether training has stopped lowering
@@ -80,6 +81,10 @@ pub struct RewardDiagnostics {
     /// The final model's loss on all labels (absent in results of earlier versions).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_loss: Option<f64>,
+}
+
+fn not_recorded() -> f64 {
+    f64::NAN
 }
 
 /// A reward learned from queries: what [`learn_reward`] returns.

@@ -193,18 +193,33 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
         Err(e) => return Err(anyhow::anyhow!("reading {}: {e}", cells.display())),
     };
-    let mut paths: Vec<_> = entries
+    let mut folders: Vec<_> = entries
         .flatten()
-        .map(|e| e.path().join("result.json"))
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
         .collect();
-    paths.sort();
-    for p in paths {
-        if let Ok(text) = std::fs::read_to_string(&p) {
-            out.push(
-                oprl_baselines::CellResult::from_json(&text)
-                    .with_context(|| format!("parsing {}", p.display()))?,
+    folders.sort();
+    for folder in folders {
+        let p = folder.join("result.json");
+        let text = match std::fs::read_to_string(&p) {
+            Ok(t) => t,
+            // A cell still running (or never started) has no result yet.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(e) => anyhow::bail!("reading {}: {e}", p.display()),
+        };
+        let r = oprl_baselines::CellResult::from_json(&text)
+            .with_context(|| format!("parsing {}", p.display()))?;
+        let name = folder.file_name().map(|n| n.to_string_lossy().into_owned());
+        if name.as_deref() != Some(r.spec.id().as_str()) {
+            anyhow::bail!(
+                "{} holds the result of cell `{}`, not of its folder `{}` (copied or moved by \
+                 hand?); move it to its own folder or delete it",
+                p.display(),
+                r.spec.id(),
+                name.unwrap_or_default()
             );
         }
+        out.push(r);
     }
     Ok(out)
 }
@@ -305,9 +320,11 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
             runs.iter().map(|r| f(r)).sum::<f64>() / n
         };
         let reward = |f: &dyn Fn(&oprl_baselines::RewardDiagnostics) -> f64| -> String {
+            // Non-finite: a diagnostic the result's version did not record.
             let v: Vec<f64> = runs
                 .iter()
                 .filter_map(|r| r.reward.as_ref().map(f))
+                .filter(|x| x.is_finite())
                 .collect();
             if v.is_empty() {
                 "–".into()

@@ -232,6 +232,46 @@ fn a_closed_pipe_ends_quietly_and_a_full_disk_is_a_plain_error() {
 }
 
 #[test]
+fn the_report_refuses_misplaced_and_unreadable_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().to_str().unwrap();
+    let o = pbrl(&[
+        "run",
+        "--method",
+        "true-reward",
+        "--scale",
+        "tiny",
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(pbrl(&["report", "--dir", out]).status.success());
+
+    // A result copied into another cell's folder.
+    let wrong = tmp.path().join("pt__maze-umaze__s0");
+    std::fs::create_dir(&wrong).unwrap();
+    std::fs::copy(
+        tmp.path().join("true-reward__maze-umaze__s0/result.json"),
+        wrong.join("result.json"),
+    )
+    .unwrap();
+    let o = pbrl(&["report", "--dir", out]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("not of its folder `pt__maze-umaze__s0`"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&wrong).unwrap();
+
+    // A result.json that cannot be read is an error, not a silently missing row.
+    let odd = tmp.path().join("pt__maze-umaze__s1");
+    std::fs::create_dir_all(odd.join("result.json")).unwrap();
+    let o = pbrl(&["report", "--dir", out]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("reading"), "{err}");
+}
+
+#[test]
 fn help_texts_match_their_snapshots() {
     let o = pbrl(&["chain", "--help"]);
     insta::assert_snapshot!("chain_help", String::from_utf8(o.stdout).unwrap());

@@ -151,11 +151,26 @@ pub(super) fn sweep(
             .map(|m| oprl_baselines::MethodConfig::resolve(m))
             .collect::<Result<Vec<_>, _>>()?
     };
-    let tasks = args
-        .tasks
-        .iter()
-        .map(|t| oprl_baselines::Task::parse(t))
-        .collect::<Result<Vec<_>, _>>()?;
+    let mut tasks: Vec<oprl_baselines::Task> = Vec::new();
+    for t in &args.tasks {
+        let task = oprl_baselines::Task::parse(t)?;
+        if tasks.contains(&task) {
+            eprintln!("pbrl {command}: task `{t}` is listed twice; it runs once");
+        } else {
+            tasks.push(task);
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    methods.retain(|m| {
+        let first = seen.insert(m.name.clone());
+        if !first {
+            eprintln!(
+                "pbrl {command}: method `{}` is listed twice; it runs once",
+                m.name
+            );
+        }
+        first
+    });
     if let Some(budgets) = budgets {
         methods = methods
             .iter()
