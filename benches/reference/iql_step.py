@@ -3,9 +3,12 @@
 Same step as offline-rl's IQL (CORL ordering: all three losses from the networks at the
 start of the step): twin Q + target, V with the expectile loss, a Gaussian actor with
 tanh mean and state-independent log-std trained by advantage-weighted regression, Adam 3e-4,
-Polyak 5e-3. Prints one JSON object: {"eager_updates_per_s": .., "compiled_updates_per_s": ..}.
+Polyak 5e-3. Prints one JSON object: {"eager_updates_per_s": .., "compiled_updates_per_s": ..,
+"bf16_eager_updates_per_s": .., "bf16_compiled_updates_per_s": ..}; the bf16 figures run the
+step under `torch.autocast("cpu", dtype=torch.bfloat16)` (bf16 matrix products, fp32 weights,
+fp32 optimiser), PyTorch's mixed-precision recipe on CPUs with AMX.
 
-Usage: python iql_step.py [--steps 300] [--threads 1] [--no-compile]
+Usage: python iql_step.py [--steps 300] [--threads 1] [--no-compile] [--no-bf16]
 """
 import argparse
 import json
@@ -34,7 +37,7 @@ class Iql(nn.Module):
         self.log_std = nn.Parameter(torch.zeros(ACT))
 
 
-def make_step(m, opt_q, opt_v, opt_a):
+def make_step(m, opt_q, opt_v, opt_a, bf16=False):
     def losses(o, a, r, o2, nd):
         sa = torch.cat([o, a], -1)
         with torch.no_grad():
@@ -56,7 +59,10 @@ def make_step(m, opt_q, opt_v, opt_a):
     def step(o, a, r, o2, nd):
         for opt in (opt_q, opt_v, opt_a):
             opt.zero_grad(set_to_none=True)
-        losses(o, a, r, o2, nd).backward()
+        # bf16: the forward under autocast; backward follows the forward's dtypes.
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = losses(o, a, r, o2, nd)
+        loss.backward()
         for opt in (opt_q, opt_v, opt_a):
             opt.step()
         with torch.no_grad():
@@ -67,13 +73,13 @@ def make_step(m, opt_q, opt_v, opt_a):
     return losses, step
 
 
-def rate(compiled, steps):
+def rate(compiled, steps, bf16=False):
     torch.manual_seed(0)
     m = Iql()
     opt_q = torch.optim.Adam(list(m.q1.parameters()) + list(m.q2.parameters()), lr=3e-4)
     opt_v = torch.optim.Adam(m.v.parameters(), lr=3e-4)
     opt_a = torch.optim.Adam(list(m.actor.parameters()) + [m.log_std], lr=3e-4)
-    losses, step = make_step(m, opt_q, opt_v, opt_a)
+    losses, step = make_step(m, opt_q, opt_v, opt_a, bf16)
     if compiled:
         step = torch.compile(step)
     data = [torch.randn(N, OBS), torch.rand(N, ACT) * 2 - 1, torch.randn(N), torch.randn(N, OBS), torch.ones(N)]
@@ -95,6 +101,7 @@ def main():
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-compile", action="store_true")
+    p.add_argument("--no-bf16", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     out = {"torch": torch.__version__, "threads": args.threads, "eager_updates_per_s": rate(False, args.steps)}
@@ -104,6 +111,14 @@ def main():
             out["compiled_updates_per_s"] = rate(True, args.steps)
         except Exception as e:  # compile needs a C++ toolchain; report, do not fail
             out["compile_error"] = str(e).splitlines()[0][:200]
+    if not args.no_bf16:
+        out["bf16_eager_updates_per_s"] = rate(False, args.steps, bf16=True)
+        out["bf16_compiled_updates_per_s"] = None
+        if not args.no_compile:
+            try:
+                out["bf16_compiled_updates_per_s"] = rate(True, args.steps, bf16=True)
+            except Exception as e:
+                out["bf16_compile_error"] = str(e).splitlines()[0][:200]
     print(json.dumps(out))
 
 

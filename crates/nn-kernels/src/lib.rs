@@ -29,6 +29,7 @@
 pub mod activation;
 pub mod adam;
 pub mod affine;
+pub mod bf16;
 pub mod denormals;
 pub mod dropout;
 pub mod lanes;
@@ -40,6 +41,9 @@ pub mod rows;
 pub use activation::{gelu_derivative, gelu_value};
 pub use adam::{Adam, AdamConfig, AdamState};
 pub use affine::{affine, affine_grad_input, affine_grad_params, gemm_threads};
+pub use bf16::{
+    bf16_error_bound, kernel_path, matmul_precision, round_to_bf16, KernelPath, Precision,
+};
 pub use denormals::{denormals_flushed, flush_denormals, FlushDenormals};
 pub use dropout::DropoutMask;
 pub use lanes::{fast_exp, fast_tanh, lane_dot, lane_max, lane_sum};

@@ -9,7 +9,8 @@
 
 use std::fmt;
 
-use crate::linalg::{matmul, Transpose};
+use crate::bf16::{matmul_precision, Precision};
+use crate::linalg::Transpose;
 use crate::rng::SplitMix64;
 
 /// The widths of an MLP.
@@ -88,6 +89,8 @@ pub struct StackedMlp {
     /// `(weight offset, bias offset)` of each layer inside a member's block.
     offsets: Vec<(usize, usize)>,
     params: Vec<f32>,
+    /// Arithmetic of the three products of every layer (forward, ∂x, ∂W).
+    precision: Precision,
 }
 
 /// Activation and gradient buffers for one batch size, reused across steps.
@@ -226,7 +229,20 @@ impl StackedMlp {
             per_member,
             offsets,
             params,
+            precision: Precision::Fp32,
         })
+    }
+
+    /// The same networks with their products at `precision` (parameters, gradients and
+    /// everything outside the products stay fp32).
+    pub fn with_precision(mut self, precision: Precision) -> Self {
+        self.precision = precision;
+        self
+    }
+
+    /// Arithmetic of the networks' products.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The shape of every member.
@@ -283,6 +299,7 @@ impl StackedMlp {
             per_member: self.per_member,
             offsets: self.offsets.clone(),
             params: Vec::new(),
+            precision: self.precision,
         }
     }
 
@@ -351,10 +368,15 @@ impl StackedMlp {
                 };
                 let (wo, bo) = self.offsets[l];
                 let bias = &p[bo..bo + w_out];
+                // Element-wise, not `copy_from_slice`: for a scalar output layer that would
+                // be one `memcpy` call per row (7% of a bf16 IQL step).
                 for row in z.chunks_exact_mut(w_out) {
-                    row.copy_from_slice(bias);
+                    for (d, &v) in row.iter_mut().zip(bias) {
+                        *d = v;
+                    }
                 }
-                matmul(
+                matmul_precision(
+                    self.precision,
                     z,
                     prev,
                     Transpose::No,
@@ -468,7 +490,8 @@ impl StackedMlp {
                     &acts[l - 1][k * b * w_in..(k + 1) * b * w_in]
                 };
                 let (gw, gb) = g[wo..bo + w_out].split_at_mut(bo - wo);
-                matmul(
+                matmul_precision(
+                    self.precision,
                     gw,
                     prev,
                     Transpose::Yes,
@@ -487,7 +510,8 @@ impl StackedMlp {
                 }
                 if l > 0 {
                     let da = &mut lower[l - 1][local * b * w_in..(local + 1) * b * w_in];
-                    matmul(
+                    matmul_precision(
+                        self.precision,
                         da,
                         dz,
                         Transpose::No,
@@ -579,6 +603,93 @@ mod tests {
         }
         assert!(worst < 2e-3, "worst relative gradient error {worst}");
         assert!(grads.iter().all(|g| g.is_finite()));
+    }
+
+    /// Gradients of a 3-member 24 → 32 → 32 → 2 stack at `precision`.
+    fn gradients_at(precision: Precision) -> Vec<f32> {
+        let shape = MlpShape::new(24, &[32, 32], 2);
+        let mut rng = SplitMix64::new(21);
+        let net = StackedMlp::new(shape, 3, 1, &mut rng).with_precision(precision);
+        let batch = 48;
+        let x: Vec<f32> = (0..net.input_len(batch)).map(|_| rng.normal()).collect();
+        let d_out: Vec<f32> = (0..3 * batch * 2).map(|_| rng.normal()).collect();
+        let mut ws = MlpWorkspace::new(&net, batch);
+        net.forward(&x, &mut ws);
+        let mut g = vec![0.0; net.params().len()];
+        net.backward(&x, &mut ws, &d_out, &mut g);
+        g
+    }
+
+    #[test]
+    fn bf16_gradients_follow_the_fp32_gradients() {
+        // The fp32 gradients are checked against finite differences above; in bf16 each of
+        // the chain's products (forward, ∂x, ∂W of 3 layers) is off by at most ε(k) relative
+        // to |A|·|B| (bf16::bf16_error_bound), so to first order the gradient is off by at
+        // most 9·ε(48) ≈ 0.07 of the |A|·|B|-weighted scale; cancellation makes the measured
+        // norm-wise error far smaller, and 0.07 is the bound held here.
+        let exact = gradients_at(Precision::Fp32);
+        let bf16 = gradients_at(Precision::Bf16);
+        let norm = |v: &[f32]| v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+        let diff: Vec<f32> = exact.iter().zip(&bf16).map(|(a, b)| a - b).collect();
+        let rel = norm(&diff) / norm(&exact);
+        let bound = 9.0 * crate::bf16::bf16_error_bound(48);
+        assert!(rel <= bound, "relative gradient error {rel} > {bound}");
+        if crate::bf16::kernel_path() != crate::bf16::KernelPath::Fp32 {
+            assert!(rel > 0.0, "a bf16 path must round");
+        }
+    }
+
+    #[test]
+    fn bf16_training_reaches_the_fp32_loss_within_the_seed_spread() {
+        // Fit a fixed random 32 → 64 → 1 teacher with a 32 → 64 → 64 → 1 student, Adam.
+        let fit = |precision: Precision, seed: u64| -> f64 {
+            let mut rng = SplitMix64::new(1000 + seed);
+            let teacher =
+                StackedMlp::new(MlpShape::new(32, &[64], 1), 1, 1, &mut SplitMix64::new(7));
+            let mut net = StackedMlp::new(MlpShape::new(32, &[64, 64], 1), 1, 1, &mut rng)
+                .with_precision(precision);
+            let batch = 64;
+            let mut adam =
+                crate::adam::Adam::new(crate::adam::AdamConfig::default(), net.params().len());
+            let mut ws = MlpWorkspace::new(&net, batch);
+            let mut grads = vec![0.0; net.params().len()];
+            let mut last = 0.0;
+            for step in 0..400 {
+                let x: Vec<f32> = (0..batch * 32).map(|_| rng.normal()).collect();
+                let t = teacher.forward_member(0, &x, batch);
+                net.forward(&x, &mut ws);
+                let d: Vec<f32> = ws
+                    .output(&net)
+                    .iter()
+                    .zip(&t)
+                    .map(|(y, t)| (y - t) / batch as f32)
+                    .collect();
+                if step >= 350 {
+                    last += ws
+                        .output(&net)
+                        .iter()
+                        .zip(&t)
+                        .map(|(y, t)| ((y - t) as f64).powi(2))
+                        .sum::<f64>()
+                        / batch as f64
+                        / 50.0;
+                }
+                net.backward(&x, &mut ws, &d, &mut grads);
+                adam.step(net.params_mut(), &grads, 3e-3);
+            }
+            last
+        };
+        let fp32: Vec<f64> = (0..4).map(|s| fit(Precision::Fp32, s)).collect();
+        let bf16: Vec<f64> = (0..4).map(|s| fit(Precision::Bf16, s)).collect();
+        let (lo, hi) = fp32
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        let spread = hi - lo;
+        let mean = bf16.iter().sum::<f64>() / bf16.len() as f64;
+        assert!(
+            mean >= lo - spread && mean <= hi + spread,
+            "bf16 final loss {mean:.4} ({bf16:?}) outside fp32 {fp32:?} ± its spread"
+        );
     }
 
     #[test]

@@ -111,9 +111,13 @@ pub(super) struct AgentLosses {
 impl Agent {
     pub(super) fn new(config: &IqlConfig, od: usize, ad: usize, seed: u64) -> Self {
         let mut init = SplitMix64::new(seed);
-        let q = StackedMlp::new(MlpShape::new(od + ad, &config.hidden, 1), 2, 2, &mut init);
-        let v = StackedMlp::new(MlpShape::new(od, &config.hidden, 1), 1, 1, &mut init);
-        let actor = StackedMlp::new(MlpShape::new(od, &config.hidden, ad), 1, 1, &mut init);
+        let p = config.precision;
+        let q = StackedMlp::new(MlpShape::new(od + ad, &config.hidden, 1), 2, 2, &mut init)
+            .with_precision(p);
+        let v = StackedMlp::new(MlpShape::new(od, &config.hidden, 1), 1, 1, &mut init)
+            .with_precision(p);
+        let actor = StackedMlp::new(MlpShape::new(od, &config.hidden, ad), 1, 1, &mut init)
+            .with_precision(p);
         let b = config.batch_size;
         let adam = AdamConfig::default();
         let buf = Buffers {

@@ -76,6 +76,7 @@ impl Iql {
             let net = |net: &StackedMlp, n: &str| -> Result<StackedMlp> {
                 let p = file.get(&format!("agent{k}.{n}"), net.params().len())?;
                 StackedMlp::from_params(net.shape().clone(), net.members(), net.input_group(), p)
+                    .map(|loaded| loaded.with_precision(net.precision()))
                     .map_err(|e| fail(e.to_string()))
             };
             a.q = net(&a.q, "q")?;

@@ -1,5 +1,6 @@
 //! IQL's settings: the paper's defaults, the presets per benchmark, validation.
 
+use nn_kernels::Precision;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -56,6 +57,14 @@ pub struct IqlConfig {
     pub normalize_observations: bool,
     /// Seed from which every agent's seed is derived (unless given explicitly).
     pub seed: u64,
+    /// Arithmetic of every network's matrix products (fp32 master weights either way);
+    /// omitted from saved configs when fp32, so configs written before it read the same.
+    #[serde(skip_serializing_if = "is_fp32")]
+    pub precision: Precision,
+}
+
+fn is_fp32(p: &Precision) -> bool {
+    *p == Precision::Fp32
 }
 
 impl Default for IqlConfig {
@@ -79,6 +88,7 @@ impl Default for IqlConfig {
             return_range: ReturnRangeParams::default(),
             normalize_observations: false,
             seed: 0,
+            precision: Precision::Fp32,
         }
     }
 }

@@ -5,6 +5,7 @@ use std::fmt::Write;
 use std::time::Instant;
 
 use datasets::OfflineDataset;
+use nn_kernels::Precision;
 
 use super::*;
 
@@ -37,9 +38,11 @@ pub(super) fn iql_agents(
     agents: usize,
     ds: &OfflineDataset,
     seed: u64,
+    precision: Precision,
 ) -> anyhow::Result<offline_rl::Iql> {
     let config = offline_rl::IqlConfig {
         seed,
+        precision,
         ..offline_rl::IqlConfig::metaworld()
     };
     let data = offline_rl::IqlData::new(ds, offline_rl::RewardSource::Dataset, &config)?;
@@ -52,9 +55,10 @@ pub(super) fn iql_seconds_per_step(
     threads: usize,
     ds: &OfflineDataset,
     steps: usize,
+    precision: Precision,
 ) -> anyhow::Result<f64> {
     use offline_rl::OfflineAlgorithm;
-    let mut iql = iql_agents(agents, ds, 1)?;
+    let mut iql = iql_agents(agents, ds, 1, precision)?;
     iql.set_threads(threads);
     for _ in 0..steps.div_ceil(10).max(3) {
         iql.step()?;
@@ -64,8 +68,17 @@ pub(super) fn iql_seconds_per_step(
     Ok(t.elapsed().as_secs_f64() / steps as f64)
 }
 
-/// The PyTorch reference's updates/s (eager, compiled) when `torch` is importable.
-pub(super) fn pytorch_iql_reference(steps: usize) -> Option<(f64, Option<f64>)> {
+/// The PyTorch reference's updates/s when `torch` is importable: eager and torch.compile,
+/// each in fp32 and under bf16 autocast (`None` where a configuration failed, e.g.
+/// torch.compile without a C++ compiler).
+pub(super) struct TorchIql {
+    eager: f64,
+    compiled: Option<f64>,
+    bf16_eager: Option<f64>,
+    bf16_compiled: Option<f64>,
+}
+
+pub(super) fn pytorch_iql_reference(steps: usize) -> Option<TorchIql> {
     let args = [
         "--steps".to_string(),
         steps.to_string(),
@@ -73,10 +86,12 @@ pub(super) fn pytorch_iql_reference(steps: usize) -> Option<(f64, Option<f64>)> 
         "1".into(),
     ];
     let v = pytorch_reference("iql_step.py", &args)?;
-    Some((
-        v["eager_updates_per_s"].as_f64()?,
-        v["compiled_updates_per_s"].as_f64(),
-    ))
+    Some(TorchIql {
+        eager: v["eager_updates_per_s"].as_f64()?,
+        compiled: v["compiled_updates_per_s"].as_f64(),
+        bf16_eager: v["bf16_eager_updates_per_s"].as_f64(),
+        bf16_compiled: v["bf16_compiled_updates_per_s"].as_f64(),
+    })
 }
 
 /// `pbrl bench iql`: updates/s at the Meta-World sizes for K = 1 and K batched agents, the
@@ -88,14 +103,19 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
     // Three interleaved rounds, medians: this VM's speed drifts by ±20% over a minute.
     let kn = steps.div_ceil(agents).max(20);
+    let fp32 = Precision::Fp32;
+    let path = nn_kernels::kernel_path();
     let (mut t1s, mut tks, mut tk2s, mut twos) = (vec![], vec![], vec![], vec![]);
+    let (mut b1s, mut bks) = (vec![], vec![]);
     for _ in 0..3 {
-        t1s.push(iql_seconds_per_step(1, 1, &ds, steps)?);
-        tks.push(iql_seconds_per_step(agents, 1, &ds, kn)?);
-        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn)?);
+        t1s.push(iql_seconds_per_step(1, 1, &ds, steps, fp32)?);
+        b1s.push(iql_seconds_per_step(1, 1, &ds, steps, Precision::Bf16)?);
+        tks.push(iql_seconds_per_step(agents, 1, &ds, kn, fp32)?);
+        bks.push(iql_seconds_per_step(agents, 1, &ds, kn, Precision::Bf16)?);
+        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn, fp32)?);
         let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
             let handles: Vec<_> = (0..2)
-                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps)))
+                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps, fp32)))
                 .collect();
             handles
                 .into_iter()
@@ -113,6 +133,7 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         median(&mut tk2s),
         median(&mut twos),
     );
+    let (b1, bk) = (median(&mut b1s), median(&mut bks));
     let mut r = String::new();
     writeln!(r, "IQL update at Meta-World sizes: obs {OBS}, act {ACT}, batch 256, 2x256 ReLU, twin Q + V + actor")?;
     writeln!(
@@ -141,6 +162,11 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
     row(&mut r, "K = 1, one thread", 1.0 / t1)?;
     row(
         &mut r,
+        &format!("K = 1, one thread, bf16 ({path})"),
+        1.0 / b1,
+    )?;
+    row(
+        &mut r,
         &format!("K = {agents} batched, one thread"),
         agents as f64 / tk,
     )?;
@@ -154,8 +180,19 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         &format!("K = {agents} as {agents} sequential K = 1 runs"),
         1.0 / t1,
     )?;
+    row(
+        &mut r,
+        &format!("K = {agents} batched, one thread, bf16 ({path})"),
+        agents as f64 / bk,
+    )?;
     row(&mut r, "2 x (K = 1), one agent per core", two_core)?;
     writeln!(r)?;
+    writeln!(
+        r,
+        "bf16 kernel path: {path} (PBRL_KERNELS caps it; fp32 means bf16 requests run in fp32); bf16 vs fp32, K = 1: {:.2}x, K = {agents} batched: {:.2}x",
+        t1 / b1,
+        tk / bk
+    )?;
     writeln!(
         r,
         "K = {agents} batched vs {agents} sequential K = 1 runs: {:.2}x on one thread, {:.2}x on two",
@@ -168,11 +205,23 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         two_core * t1
     )?;
     match pytorch_iql_reference(steps) {
-        Some((eager, compiled)) => {
-            writeln!(r, "PyTorch reference (same invocation, 1 thread): eager {eager:.1} updates/s -> ours {:.2}x", 1.0 / t1 / eager)?;
-            if let Some(c) = compiled {
-                writeln!(r, "PyTorch torch.compile: {c:.1} updates/s -> ours {:.2}x", 1.0 / t1 / c)?;
-            }
+        Some(torch) => {
+            writeln!(r, "PyTorch reference (same invocation, 1 thread), ours fp32 / ours bf16 against each:")?;
+            let line = |r: &mut String, name: &str, ups: Option<f64>| -> std::fmt::Result {
+                match ups {
+                    Some(u) => writeln!(
+                        r,
+                        "- {name}: {u:.1} updates/s -> ours fp32 {:.2}x, bf16 {:.2}x",
+                        1.0 / t1 / u,
+                        1.0 / b1 / u
+                    ),
+                    None => writeln!(r, "- {name}: not run (see the script's error field)"),
+                }
+            };
+            line(&mut r, "eager", Some(torch.eager))?;
+            line(&mut r, "torch.compile", torch.compiled)?;
+            line(&mut r, "bf16 autocast", torch.bf16_eager)?;
+            line(&mut r, "bf16 autocast + torch.compile", torch.bf16_compiled)?;
         }
         None => writeln!(
             r,
