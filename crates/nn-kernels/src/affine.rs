@@ -1,7 +1,39 @@
 //! One affine layer `y = x·W + b` on row-major slices and its two gradients, on the checked
-//! gemm wrapper: the products every fused linear op and the transformer block run.
+//! gemm wrapper: the products every fused linear op and the transformer block run. Each
+//! takes the [`Precision`] of its product: fp32 runs multi-threaded when large
+//! ([`gemm_threads`]), bf16 on the calling thread's bf16 kernel.
 
+use crate::bf16::{matmul_precision, Precision};
 use crate::linalg::{matmul_threads, Transpose};
+
+/// One product of a layer at `precision` (fp32: threaded by size).
+#[allow(clippy::too_many_arguments)]
+fn product(
+    precision: Precision,
+    c: &mut [f32],
+    a: &[f32],
+    ta: Transpose,
+    b: &[f32],
+    tb: Transpose,
+    (m, k, n): (usize, usize, usize),
+    accumulate: bool,
+) {
+    match precision {
+        Precision::Fp32 => matmul_threads(
+            c,
+            a,
+            ta,
+            b,
+            tb,
+            m,
+            k,
+            n,
+            accumulate,
+            gemm_threads(m * k * n),
+        ),
+        Precision::Bf16 => matmul_precision(precision, c, a, ta, b, tb, m, k, n, accumulate),
+    }
+}
 
 /// Threads for one product of `flops` multiply-adds: both of rayon's when the product is
 /// large enough to amortise the split, else one.
@@ -15,58 +47,58 @@ pub fn gemm_threads(flops: usize) -> usize {
 
 /// `y = x·W + b` for one layer: `x: [N, in]`, `W: [in, out]`, `b: [out]`, `y: [N, out]`
 /// overwritten (the bias folded into the product).
-pub fn affine(x: &[f32], w: &[f32], b: &[f32], y: &mut [f32]) {
+pub fn affine(precision: Precision, x: &[f32], w: &[f32], b: &[f32], y: &mut [f32]) {
     let o = b.len();
     let (i, n) = (w.len() / o, y.len() / o);
     for row in y.chunks_exact_mut(o) {
         row.copy_from_slice(b);
     }
-    matmul_threads(
+    product(
+        precision,
         y,
         x,
         Transpose::No,
         w,
         Transpose::No,
-        n,
-        i,
-        o,
+        (n, i, o),
         true,
-        gemm_threads(n * i * o),
     );
 }
 
 /// `∂x = ∂y·Wᵀ` of [`affine`] with `out` outputs, into `dx: [N, in]` (overwritten).
-pub fn affine_grad_input(dy: &[f32], w: &[f32], out: usize, dx: &mut [f32]) {
+pub fn affine_grad_input(precision: Precision, dy: &[f32], w: &[f32], out: usize, dx: &mut [f32]) {
     let (i, n) = (w.len() / out, dy.len() / out);
-    matmul_threads(
+    product(
+        precision,
         dx,
         dy,
         Transpose::No,
         w,
         Transpose::Yes,
-        n,
-        out,
-        i,
+        (n, out, i),
         false,
-        gemm_threads(n * i * out),
     );
 }
 
 /// `∂W = xᵀ·∂y` (overwritten) and `∂b = Σ_rows ∂y` (added) of [`affine`].
-pub fn affine_grad_params(x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
+pub fn affine_grad_params(
+    precision: Precision,
+    x: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
     let o = db.len();
     let (i, n) = (dw.len() / o, dy.len() / o);
-    matmul_threads(
+    product(
+        precision,
         dw,
         x,
         Transpose::Yes,
         dy,
         Transpose::No,
-        i,
-        n,
-        o,
+        (i, n, o),
         false,
-        gemm_threads(n * i * o),
     );
     for row in dy.chunks_exact(o) {
         for (s, &v) in db.iter_mut().zip(row) {
@@ -86,7 +118,7 @@ mod tests {
         let w: Vec<f32> = (0..i * o).map(|k| 1.0 - k as f32 * 0.2).collect();
         let b = vec![0.5f32, -0.5];
         let mut y = vec![0.0f32; n * o];
-        affine(&x, &w, &b, &mut y);
+        affine(Precision::Fp32, &x, &w, &b, &mut y);
         for r in 0..n {
             for c in 0..o {
                 let want: f32 = b[c] + (0..i).map(|k| x[r * i + k] * w[k * o + c]).sum::<f32>();
@@ -95,9 +127,9 @@ mod tests {
         }
         let dy: Vec<f32> = (0..n * o).map(|k| (k as f32).sin()).collect();
         let mut dx = vec![0.0f32; n * i];
-        affine_grad_input(&dy, &w, o, &mut dx);
+        affine_grad_input(Precision::Fp32, &dy, &w, o, &mut dx);
         let (mut dw, mut db) = (vec![0.0f32; i * o], vec![0.0f32; o]);
-        affine_grad_params(&x, &dy, &mut dw, &mut db);
+        affine_grad_params(Precision::Fp32, &x, &dy, &mut dw, &mut db);
         for r in 0..n {
             for k in 0..i {
                 let want: f32 = (0..o).map(|c| dy[r * o + c] * w[k * o + c]).sum();

@@ -151,6 +151,11 @@ pub struct CellResult {
     /// Every setting the cell ran with (absent in results of earlier versions).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settings: Option<ScaleSettings>,
+    /// The bf16 kernel path the products ran on (`amx`, `avx512-bf16`, `fp32`), recorded
+    /// when the settings ask for bf16: same settings, seed and kernel path give the same
+    /// numbers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernels: Option<nn_kernels::KernelPath>,
 }
 
 impl CellResult {
@@ -219,6 +224,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
     }
     let mut net = settings.reward_net.clone();
     net.max_episode_steps = task.horizon();
+    net.precision = settings.precision;
     let mut model = TransformerRewardModel::new(
         NeuralConfig {
             net,
@@ -383,6 +389,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         steps: settings.iql_steps,
         seed: derive(spec.seed, 3),
         normalize_observations: settings.iql_normalize_observations,
+        precision: settings.precision,
         ..spec.task.iql()
     };
     let source = match &learned {
@@ -428,6 +435,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         reward: learned.map(|l| l.diagnostics),
         curve: hook.points,
         timings,
+        kernels: (settings.precision != nn_kernels::Precision::Fp32).then(nn_kernels::kernel_path),
         settings: Some(settings.clone()),
     };
     if let Some(d) = dir {

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use envs::sim::MetaWorldDatagenConfig;
+use nn_kernels::Precision;
 use pref_model::TransformerConfig;
 use query_strategy::RetrainSchedule;
 
@@ -83,6 +84,15 @@ pub struct ScaleSettings {
     pub max_pool: Option<usize>,
     /// How the learned reward relabels the dataset.
     pub relabel: RelabelMode,
+    /// Arithmetic of IQL's and the reward model's matrix products (fp32 master weights
+    /// either way). Omitted from result files when fp32, so files written before it read
+    /// the same.
+    #[serde(default, skip_serializing_if = "is_fp32")]
+    pub precision: Precision,
+}
+
+fn is_fp32(p: &Precision) -> bool {
+    *p == Precision::Fp32
 }
 
 impl ScaleSettings {
@@ -111,7 +121,8 @@ impl ScaleSettings {
             segment_length,
             batch_pairs,
             oprl_fit_steps,
-            relabel
+            relabel,
+            precision
         );
         if let Some(s) = o.window_stride {
             self.window_stride = Some(s);
@@ -243,6 +254,9 @@ pub struct SettingsOverride {
     /// Relabelling window.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relabel: Option<RelabelMode>,
+    /// Arithmetic of the matrix products.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub precision: Option<Precision>,
 }
 
 impl SettingsOverride {
@@ -310,6 +324,7 @@ impl Scale {
                 // 1 000 base segments x 10 weightings: |D_aug| is the 10 000 it says.
                 max_pool: Some(2000),
                 relabel: RelabelMode::Blocks,
+                precision: Precision::Fp32,
             },
             // The differences from `cpu`, field by field.
             Scale::CpuV1 => ScaleSettings {
@@ -363,6 +378,7 @@ impl Scale {
                 oprl_fit_steps: 10_000,
                 max_pool: None,
                 relabel: RelabelMode::Blocks,
+                precision: Precision::Fp32,
             },
         }
     }
@@ -413,6 +429,23 @@ mod tests {
             o.describe(),
             "iql_hidden=[256,256], max_pool=0, segment_length=100, steps_per_label=40"
         );
+    }
+
+    #[test]
+    fn precision_is_a_setting_and_old_files_read_as_fp32() {
+        let base = Scale::Cpu.settings();
+        let text = serde_json::to_string(&base).unwrap();
+        assert!(!text.contains("precision"), "fp32 is omitted: {text}");
+        let back: ScaleSettings = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.precision, Precision::Fp32);
+        let o: SettingsOverride = serde_json::from_str(r#"{"precision": "bf16"}"#).unwrap();
+        assert_eq!(o.describe(), "precision=\"bf16\"");
+        let s = base.with(&o).unwrap();
+        assert_eq!(s.precision, Precision::Bf16);
+        assert!(serde_json::to_string(&s)
+            .unwrap()
+            .contains(r#""precision":"bf16""#));
+        assert!(serde_json::from_str::<SettingsOverride>(r#"{"precision": "fp16"}"#).is_err());
     }
 
     #[test]

@@ -676,6 +676,7 @@ mod tests {
                 .collect(),
             timings: Timings::default(),
             settings: None,
+            kernels: None,
         }
     }
 

@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::fused::{stacked_mlp, WorkspacePool};
 use crate::neural::{weighted_sum, BatchTensors, MemberNet, NetOutput, NeuralRewardModel};
 use crate::nn::{dropout, BatchedLinear, Params};
+use nn_kernels::Precision;
 
 /// Hidden-layer activation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -47,6 +48,14 @@ pub struct MlpConfig {
     pub activation: Activation,
     /// Dropout after each hidden layer (0: none).
     pub dropout: f32,
+    /// Arithmetic of the fused path's products (ReLU without dropout; the composed candle
+    /// path is fp32); omitted from saved configs when fp32.
+    #[serde(skip_serializing_if = "is_fp32")]
+    pub precision: Precision,
+}
+
+fn is_fp32(p: &Precision) -> bool {
+    *p == Precision::Fp32
 }
 
 impl Default for MlpConfig {
@@ -55,6 +64,7 @@ impl Default for MlpConfig {
             hidden: vec![256, 256, 256],
             activation: Activation::Relu,
             dropout: 0.0,
+            precision: Precision::Fp32,
         }
     }
 }
@@ -173,7 +183,13 @@ impl MemberNet for MlpNet {
         let h = if self.fused(&x, rng.is_some()) {
             // The same kernels IQL trains on; one thread per member, up to the pool's size.
             let threads = rayon::current_num_threads().min(m);
-            stacked_mlp(&self.flat_params()?, &x, &self.shape, &self.pool, threads)?
+            stacked_mlp(
+                &self.flat_params()?,
+                &x,
+                (&self.shape, self.config.precision),
+                &self.pool,
+                threads,
+            )?
         } else {
             self.forward_composed(&x, rng)?
         };

@@ -564,3 +564,43 @@ fn the_schedule_warms_up_to_the_peak_and_decays_back() {
     .validate()
     .is_err());
 }
+
+#[test]
+fn bf16_reward_models_learn_a_planted_reward_as_well_as_fp32() {
+    // Learning quality at bf16: held-out accuracy of a PT and an MLP on a planted reward,
+    // bf16 against fp32 over the same seeds; the bf16 mean must lie within the fp32 runs'
+    // range widened by their spread (the seed-to-seed spread is the noise floor).
+    let ds = planted_with(4, 60, 10, 31, nonlinear);
+    let all = labels_with(&ds, 500, 10, 32, false, false);
+    let (train, test) = split(&all, 400);
+    let held_out = |precision: nn_kernels::Precision, seed: u64, transformer: bool| -> f64 {
+        if transformer {
+            let mut c = pt(1, 300, seed);
+            c.net.precision = precision;
+            let mut m = crate::TransformerRewardModel::new(c, 4, 1).unwrap();
+            m.fit(&ds, &train).unwrap();
+            m.evaluate(&ds, &test).unwrap().1
+        } else {
+            let mut c = mlp(1, 300, seed);
+            c.net.precision = precision;
+            let mut m = MlpRewardModel::new(c, 4, 1).unwrap();
+            m.fit(&ds, &train).unwrap();
+            m.evaluate(&ds, &test).unwrap().1
+        }
+    };
+    for transformer in [true, false] {
+        let runs = |p| [33, 34, 35].map(|s| held_out(p, s, transformer));
+        let (fp32, bf16) = (
+            runs(nn_kernels::Precision::Fp32),
+            runs(nn_kernels::Precision::Bf16),
+        );
+        let lo = fp32.iter().cloned().fold(f64::MAX, f64::min);
+        let hi = fp32.iter().cloned().fold(f64::MIN, f64::max);
+        let mean = bf16.iter().sum::<f64>() / 3.0;
+        eprintln!("transformer={transformer}: fp32 {fp32:?}, bf16 {bf16:?}");
+        assert!(
+            mean >= lo - (hi - lo) - 0.02 && mean <= hi + (hi - lo) + 0.02,
+            "transformer={transformer}: bf16 held-out {bf16:?} vs fp32 {fp32:?}"
+        );
+    }
+}

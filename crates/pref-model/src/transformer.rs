@@ -17,6 +17,7 @@
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor};
+use nn_kernels::Precision;
 use rand::rngs::StdRng;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -63,6 +64,14 @@ pub struct TransformerConfig {
     pub use_weighted_sum: bool,
     /// Token order.
     pub token_order: TokenOrder,
+    /// Arithmetic of the transformer blocks' affine products (embeddings, heads and
+    /// attention scores stay fp32); omitted from saved configs when fp32.
+    #[serde(skip_serializing_if = "is_fp32")]
+    pub precision: Precision,
+}
+
+fn is_fp32(p: &Precision) -> bool {
+    *p == Precision::Fp32
 }
 
 impl Default for TransformerConfig {
@@ -77,6 +86,7 @@ impl Default for TransformerConfig {
             pref_attn_dim: 256,
             use_weighted_sum: true,
             token_order: TokenOrder::ActionState,
+            precision: Precision::Fp32,
         }
     }
 }
@@ -311,6 +321,7 @@ impl MemberNet for TransformerNet {
                     heads,
                     len: tt,
                     eps: blk.ln1.parts().2 as f32,
+                    precision: c.precision,
                 };
                 let params = blk.flat_params(m, &shape)?;
                 let drop = seeds.map(|s| (p, s));
@@ -493,6 +504,7 @@ mod tests {
             heads,
             len: tt,
             eps: blk.ln1.parts().2 as f32,
+            precision: Precision::Fp32,
         };
         // Every token, and the second of every pair only (the PT's last block), which must
         // equal those rows of the whole block's output, gradients and dropout masks included.

@@ -127,6 +127,9 @@ pub fn is_closed_pipe(e: &anyhow::Error) -> bool {
 
 /// Runs a parsed command line.
 pub fn run(cli: &Cli) -> anyhow::Result<()> {
+    // A mistyped kernel cap would otherwise silently run on the detected path.
+    nn_kernels::bf16::kernel_cap(std::env::var(nn_kernels::bf16::KERNELS_ENV).ok().as_deref())
+        .map_err(anyhow::Error::msg)?;
     match &cli.command {
         Command::Demo(args) => sweep::sweep(
             "demo",

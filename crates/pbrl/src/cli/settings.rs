@@ -46,6 +46,10 @@ pub struct SettingsArgs {
     /// Episodes of generated data.
     #[arg(long)]
     pub dataset_episodes: Option<usize>,
+    /// Arithmetic of IQL's and the reward model's products: `fp32` or `bf16` (AMX where
+    /// the CPU has it; results record the kernel path).
+    #[arg(long)]
+    pub precision: Option<nn_kernels::Precision>,
 }
 
 fn parse_relabel(s: &str) -> Result<oprl_baselines::RelabelMode, String> {
@@ -83,7 +87,8 @@ impl SettingsArgs {
             iql_hidden => iql_hidden,
             normalize_observations => iql_normalize_observations,
             eval_episodes => eval_episodes,
-            dataset_episodes => dataset_episodes
+            dataset_episodes => dataset_episodes,
+            precision => precision
         );
         Ok(o)
     }

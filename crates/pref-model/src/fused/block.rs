@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor};
 
 use nn_kernels::{
     affine, affine_grad_input, affine_grad_params, gelu_derivative, gelu_value, ln_rows,
-    ln_rows_backward,
+    ln_rows_backward, Precision,
 };
 
 use super::attention::{Attention, KeepRows};
@@ -36,6 +36,8 @@ pub struct BlockShape {
     pub len: usize,
     /// Layer-norm epsilon.
     pub eps: f32,
+    /// Arithmetic of the block's affine products (attention scores stay fp32).
+    pub precision: Precision,
 }
 
 /// One block parameter: its name and length per member, in the order of the flat vector.
@@ -297,6 +299,7 @@ impl CustomOp3 for BlockCall {
             let rows = k * n * e..(k + 1) * n * e;
             ln_rows(&x[rows.clone()], g1, b1, sh.eps, &mut a.h1[rows.clone()]);
             affine(
+                sh.precision,
                 &a.h1[rows],
                 wqkv,
                 bqkv,
@@ -309,7 +312,7 @@ impl CustomOp3 for BlockCall {
         for k in 0..m {
             let [_, _, _, _, wo, bo, ..] = sh.split(&params[k * np..(k + 1) * np]);
             let rows = k * nk * e..(k + 1) * nk * e;
-            affine(&a.ctx[rows.clone()], wo, bo, &mut proj[rows]);
+            affine(sh.precision, &a.ctx[rows.clone()], wo, bo, &mut proj[rows]);
         }
         let xk = keep.gather(x, e);
         residual_into(
@@ -324,11 +327,17 @@ impl CustomOp3 for BlockCall {
                 sh.split(&params[k * np..(k + 1) * np]);
             let (rows, wide) = (k * nk * e..(k + 1) * nk * e, k * nk * f..(k + 1) * nk * f);
             ln_rows(&a.y1[rows.clone()], g2, b2, sh.eps, &mut a.h2[rows.clone()]);
-            affine(&a.h2[rows.clone()], win, bin, &mut a.pre[wide.clone()]);
+            affine(
+                sh.precision,
+                &a.h2[rows.clone()],
+                win,
+                bin,
+                &mut a.pre[wide.clone()],
+            );
             for (u, &v) in a.u[wide.clone()].iter_mut().zip(&a.pre[wide.clone()]) {
                 *u = gelu_value(v);
             }
-            affine(&a.u[wide], wout, bout, &mut proj[rows]);
+            affine(sh.precision, &a.u[wide], wout, bout, &mut proj[rows]);
         }
         let mut y = vec![0.0f32; m * nk * e];
         residual_into(&a.y1, &proj, self.drop_of(|d| &d.ff_out), (keep, e), &mut y);
@@ -413,17 +422,41 @@ impl BlockCall {
             let [.., g2, _, win, _, wout, _] = p;
             {
                 let (dwout, dbout) = split_pair(&mut g, 10);
-                affine_grad_params(&a.u[wide.clone()], &d_branch[rows.clone()], dwout, dbout);
+                affine_grad_params(
+                    sh.precision,
+                    &a.u[wide.clone()],
+                    &d_branch[rows.clone()],
+                    dwout,
+                    dbout,
+                );
             }
-            affine_grad_input(&d_branch[rows.clone()], wout, e, &mut d_wide[wide.clone()]);
+            affine_grad_input(
+                sh.precision,
+                &d_branch[rows.clone()],
+                wout,
+                e,
+                &mut d_wide[wide.clone()],
+            );
             for (d, &v) in d_wide[wide.clone()].iter_mut().zip(&a.pre[wide.clone()]) {
                 *d *= gelu_derivative(v);
             }
             {
                 let (dwin, dbin) = split_pair(&mut g, 8);
-                affine_grad_params(&a.h2[rows.clone()], &d_wide[wide.clone()], dwin, dbin);
+                affine_grad_params(
+                    sh.precision,
+                    &a.h2[rows.clone()],
+                    &d_wide[wide.clone()],
+                    dwin,
+                    dbin,
+                );
             }
-            affine_grad_input(&d_wide[wide], win, f, &mut d_narrow[rows.clone()]);
+            affine_grad_input(
+                sh.precision,
+                &d_wide[wide],
+                win,
+                f,
+                &mut d_narrow[rows.clone()],
+            );
             let (dg2, db2) = split_pair(&mut g, 6);
             ln_rows_backward(
                 &a.y1[rows.clone()],
@@ -445,8 +478,20 @@ impl BlockCall {
             let mut g = sh.split_mut(&mut dp[k * np..(k + 1) * np]);
             let rows = k * nk * e..(k + 1) * nk * e;
             let (dwo, dbo) = split_pair(&mut g, 4);
-            affine_grad_params(&a.ctx[rows.clone()], &d_branch[rows.clone()], dwo, dbo);
-            affine_grad_input(&d_branch[rows.clone()], p[4], e, &mut d_ctx[rows]);
+            affine_grad_params(
+                sh.precision,
+                &a.ctx[rows.clone()],
+                &d_branch[rows.clone()],
+                dwo,
+                dbo,
+            );
+            affine_grad_input(
+                sh.precision,
+                &d_branch[rows.clone()],
+                p[4],
+                e,
+                &mut d_ctx[rows],
+            );
         }
         let mut d_qkv = vec![0.0f32; m * n * 3 * e];
         sh.attention(self.drop_of(|d| &d.attention), keep)
@@ -461,9 +506,21 @@ impl BlockCall {
             );
             {
                 let (dw, db) = split_pair(&mut g, 2);
-                affine_grad_params(&a.h1[rows.clone()], &d_qkv[wide.clone()], dw, db);
+                affine_grad_params(
+                    sh.precision,
+                    &a.h1[rows.clone()],
+                    &d_qkv[wide.clone()],
+                    dw,
+                    db,
+                );
             }
-            affine_grad_input(&d_qkv[wide], p[2], 3 * e, &mut d_narrow[rows.clone()]);
+            affine_grad_input(
+                sh.precision,
+                &d_qkv[wide],
+                p[2],
+                3 * e,
+                &mut d_narrow[rows.clone()],
+            );
             let (dg1, db1) = split_pair(&mut g, 0);
             ln_rows_backward(
                 &x[rows.clone()],

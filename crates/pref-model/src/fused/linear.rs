@@ -2,7 +2,7 @@
 //! product), its two gradients as ops of their own.
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
-use nn_kernels::{affine, affine_grad_input, affine_grad_params};
+use nn_kernels::{affine, affine_grad_input, affine_grad_params, Precision};
 
 use super::f32_slice;
 use crate::error::Result;
@@ -52,6 +52,7 @@ impl CustomOp3 for LinearOp {
         let mut y = vec![0.0f32; m * n * o];
         for k in 0..m {
             affine(
+                Precision::Fp32,
                 &x[k * n * i..(k + 1) * n * i],
                 &w[k * i * o..(k + 1) * i * o],
                 &b[k * o..(k + 1) * o],
@@ -108,6 +109,7 @@ impl CustomOp2 for LinearGradInput {
         let mut dx = vec![0.0f32; m * n * i];
         for k in 0..m {
             affine_grad_input(
+                Precision::Fp32,
                 &g[k * n * o..(k + 1) * n * o],
                 &w[k * i * o..(k + 1) * i * o],
                 o,
@@ -146,6 +148,7 @@ impl CustomOp2 for LinearGradParams {
         for k in 0..m {
             let (dw, db) = out[k * (i + 1) * o..(k + 1) * (i + 1) * o].split_at_mut(i * o);
             affine_grad_params(
+                Precision::Fp32,
                 &x[k * n * i..(k + 1) * n * i],
                 &g[k * n * o..(k + 1) * n * o],
                 dw,

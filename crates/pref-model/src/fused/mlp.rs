@@ -4,7 +4,7 @@
 use std::sync::{Arc, Mutex};
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
-use nn_kernels::{MlpShape, MlpWorkspace, StackedMlp};
+use nn_kernels::{MlpShape, MlpWorkspace, Precision, StackedMlp};
 
 use super::f32_slice;
 use crate::error::Result;
@@ -40,6 +40,7 @@ impl WorkspacePool {
 #[derive(Clone)]
 pub(super) struct MlpStack {
     shape: MlpShape,
+    precision: Precision,
     members: usize,
     threads: usize,
 }
@@ -52,6 +53,7 @@ impl MlpStack {
             input_group,
             params.to_vec(),
         )
+        .map(|net| net.with_precision(self.precision))
         .map_err(|e| candle_core::Error::Msg(format!("stacked MLP: {e}")))
     }
 
@@ -174,11 +176,12 @@ impl CustomOp3 for MlpGrad {
 /// per-member inputs), parameters `params: [M, P]` in `StackedMlp`'s layout (per member, per
 /// layer: weight `[in, out]` row-major, then bias). Returns `[M, N, out]`; the backward pass
 /// gives the parameters' gradient (inputs get none: they are data). Buffers come from
-/// `pool` and return to it when the graph is dropped. CPU, f32.
+/// `pool` and return to it when the graph is dropped. CPU, f32 tensors; the products at
+/// `precision`.
 pub fn stacked_mlp(
     params: &Tensor,
     x: &Tensor,
-    shape: &MlpShape,
+    (shape, precision): (&MlpShape, Precision),
     pool: &Arc<WorkspacePool>,
     threads: usize,
 ) -> Result<Tensor> {
@@ -186,6 +189,7 @@ pub fn stacked_mlp(
     let call = MlpCall {
         stack: MlpStack {
             shape: shape.clone(),
+            precision,
             members,
             threads: threads.max(1),
         },

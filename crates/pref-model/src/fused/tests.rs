@@ -329,7 +329,15 @@ fn stacked_mlp_matches_the_composition_and_finite_differences() {
         (random(&[1, n, obs + act], 7), "shared input"),
         (random(&[m, n, obs + act], 8), "one input per member"),
     ] {
-        let fused = |threads| stacked_mlp(&net.flat_params().unwrap(), &x, &shape, &pool, threads);
+        let fused = |threads| {
+            stacked_mlp(
+                &net.flat_params().unwrap(),
+                &x,
+                (&shape, nn_kernels::Precision::Fp32),
+                &pool,
+                threads,
+            )
+        };
         let one = fused(1).unwrap();
         let two = fused(2).unwrap();
         assert_eq!(
