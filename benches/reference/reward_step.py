@@ -13,9 +13,11 @@ builds them at the Meta-World sizes (observation 39, action 4):
 - pt-cpu: the same with embedding 64, 2 heads, feed-forward 128, preference attention 64.
 
 Prints one JSON object: {"model", "pairs", "length", "threads", "eager_s_per_step",
-"compiled_s_per_step"} (compiled is null unless --compile and it works).
+"compiled_s_per_step", "bf16_eager_s_per_step", "bf16_compiled_s_per_step"} (compiled is
+null unless --compile and it works; the bf16 figures, with --bf16, run the forward under
+`torch.autocast("cpu", dtype=torch.bfloat16)`).
 
-Usage: python reward_step.py --model pt --pairs 64 --length 50 [--steps 5] [--threads 1] [--compile]
+Usage: python reward_step.py --model pt --pairs 64 --length 50 [--steps 5] [--threads 1] [--compile] [--bf16]
 """
 import argparse
 import json
@@ -99,7 +101,7 @@ def make(model):
     raise SystemExit(f"unknown model {model!r}: expected mlp, pt or pt-cpu")
 
 
-def seconds_per_step(model, pairs, length, steps, compiled):
+def seconds_per_step(model, pairs, length, steps, compiled, bf16=False):
     torch.manual_seed(0)
     net = make(model).train()
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
@@ -111,8 +113,10 @@ def seconds_per_step(model, pairs, length, steps, compiled):
 
     def step():
         opt.zero_grad(set_to_none=True)
-        scores = net(obs, act, t, w).view(2, pairs).t()
-        F.cross_entropy(scores, labels).backward()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            scores = net(obs, act, t, w).view(2, pairs).t()
+            loss = F.cross_entropy(scores.float(), labels)
+        loss.backward()
         opt.step()
 
     if compiled:
@@ -133,6 +137,7 @@ def main():
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compile", action="store_true")
+    p.add_argument("--bf16", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     out = {
@@ -151,6 +156,18 @@ def main():
             )
         except Exception as e:  # compile needs a C++ toolchain; report, do not fail
             out["compile_error"] = str(e).splitlines()[0][:200]
+    if args.bf16:
+        out["bf16_eager_s_per_step"] = seconds_per_step(
+            args.model, args.pairs, args.length, args.steps, False, bf16=True
+        )
+        out["bf16_compiled_s_per_step"] = None
+        if args.compile:
+            try:
+                out["bf16_compiled_s_per_step"] = seconds_per_step(
+                    args.model, args.pairs, args.length, args.steps, True, bf16=True
+                )
+            except Exception as e:
+                out["bf16_compile_error"] = str(e).splitlines()[0][:200]
     print(json.dumps(out))
 
 

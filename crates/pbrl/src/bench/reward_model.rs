@@ -5,6 +5,7 @@ use std::fmt::Write;
 use std::time::Instant;
 
 use datasets::{OfflineDataset, PreferenceSet};
+use nn_kernels::Precision;
 use pref_model::{
     relabel_rewards, MemberNet, MlpConfig, MlpNet, NeuralConfig, NeuralRewardModel, TransformerNet,
 };
@@ -16,7 +17,7 @@ pub(super) struct Family {
     name: &'static str,
     /// The model's name in `benches/reference/reward_step.py`.
     torch: &'static str,
-    run: fn(usize, &OfflineDataset, &PreferenceSet, usize) -> anyhow::Result<f64>,
+    run: fn(usize, &OfflineDataset, &PreferenceSet, usize, Precision) -> anyhow::Result<f64>,
     relabel: fn(&OfflineDataset) -> anyhow::Result<f64>,
 }
 
@@ -25,8 +26,13 @@ pub(super) fn mlp_step(
     ds: &OfflineDataset,
     l: &PreferenceSet,
     s: usize,
+    precision: Precision,
 ) -> anyhow::Result<f64> {
-    seconds_per_step::<MlpNet>(&MlpConfig::default(), m, ds, l, s)
+    let c = MlpConfig {
+        precision,
+        ..MlpConfig::default()
+    };
+    seconds_per_step::<MlpNet>(&c, m, ds, l, s)
 }
 
 pub(super) fn pt_step(
@@ -34,9 +40,11 @@ pub(super) fn pt_step(
     ds: &OfflineDataset,
     l: &PreferenceSet,
     s: usize,
+    precision: Precision,
 ) -> anyhow::Result<f64> {
     let c = TransformerConfig {
         max_episode_steps: EPISODE,
+        precision,
         ..TransformerConfig::paper()
     };
     seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
@@ -47,9 +55,11 @@ pub(super) fn pt_cpu_step(
     ds: &OfflineDataset,
     l: &PreferenceSet,
     s: usize,
+    precision: Precision,
 ) -> anyhow::Result<f64> {
     let c = TransformerConfig {
         max_episode_steps: EPISODE,
+        precision,
         ..TransformerConfig::cpu()
     };
     seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
@@ -131,14 +141,22 @@ pub(super) const FAMILIES: [Family; 3] = [
     },
 ];
 
-/// The PyTorch reference's eager seconds per step (and compiled, when asked and it works).
+/// The PyTorch reference's seconds per step: eager, compiled (when asked and it works),
+/// and both again under bf16 autocast.
+pub(super) struct TorchStep {
+    eager: f64,
+    compiled: Option<f64>,
+    bf16_eager: Option<f64>,
+    bf16_compiled: Option<f64>,
+}
+
 pub(super) fn pytorch_reward_reference(
     model: &str,
     pairs: usize,
     length: usize,
     steps: usize,
     compile: bool,
-) -> Option<(f64, Option<f64>)> {
+) -> Option<TorchStep> {
     let mut args: Vec<String> = [
         "--model",
         model,
@@ -157,11 +175,14 @@ pub(super) fn pytorch_reward_reference(
     if compile {
         args.push("--compile".into());
     }
+    args.push("--bf16".into());
     let v = pytorch_reference("reward_step.py", &args)?;
-    Some((
-        v["eager_s_per_step"].as_f64()?,
-        v["compiled_s_per_step"].as_f64(),
-    ))
+    Some(TorchStep {
+        eager: v["eager_s_per_step"].as_f64()?,
+        compiled: v["compiled_s_per_step"].as_f64(),
+        bf16_eager: v["bf16_eager_s_per_step"].as_f64(),
+        bf16_compiled: v["bf16_compiled_s_per_step"].as_f64(),
+    })
 }
 
 /// Runs the reward-model bench and returns its Markdown report: for every model and size,
@@ -187,11 +208,17 @@ pub fn reward_model(
          own pool for large elementwise kernels: {elementwise} thread(s) in every column. \
          PyTorch: benches/reference/reward_step.py, one thread, same invocation.\n"
     );
+    let path = nn_kernels::kernel_path();
     let _ = writeln!(
         out,
-        "| model | pairs × length | ours, 1 thread (s/step) | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled, 1 thread | PyTorch eager / ours, 1 thread (range over rounds) |"
+        "bf16 columns: products in bf16 with fp32 accumulation on the `{path}` kernel path \
+         (PBRL_KERNELS caps it); PyTorch bf16: `torch.autocast(\"cpu\", bfloat16)`.\n"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "| model | pairs × length | ours, 1 thread (s/step) | ours bf16, 1 thread | bf16 / fp32 speed-up | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled | PyTorch bf16 | PyTorch bf16 + compile | PyTorch eager / ours, 1 thread (range over rounds) | best PyTorch / ours bf16 |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let families: Vec<&Family> = FAMILIES
         .iter()
         .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
@@ -204,20 +231,31 @@ pub fn reward_model(
             // each round times ours and PyTorch's back to back.
             let (mut ones, mut alls, mut eagers, mut compileds, mut ratios) =
                 (vec![], vec![], vec![], vec![], vec![]);
+            let (mut bf16s, mut t_bf16s, mut t_bf16cs) = (vec![], vec![], vec![]);
+            let fp32 = Precision::Fp32;
             for _ in 0..rounds {
-                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps))??;
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32))??;
                 ones.push(one);
-                alls.push((f.run)(1, &ds, &labels, steps)?);
-                if let Some((e, c)) =
-                    pytorch_reward_reference(f.torch, pairs, length, steps, compile)
-                {
-                    eagers.push(e);
-                    ratios.push(e / one);
-                    compileds.extend(c);
+                bf16s.push(on_threads(1, || {
+                    (f.run)(1, &ds, &labels, steps, Precision::Bf16)
+                })??);
+                alls.push((f.run)(1, &ds, &labels, steps, fp32)?);
+                if let Some(t) = pytorch_reward_reference(f.torch, pairs, length, steps, compile) {
+                    eagers.push(t.eager);
+                    ratios.push(t.eager / one);
+                    compileds.extend(t.compiled);
+                    t_bf16s.extend(t.bf16_eager);
+                    t_bf16cs.extend(t.bf16_compiled);
                 }
             }
             torch_missing |= eagers.is_empty();
-            let (one, all) = (median(&mut ones), median(&mut alls));
+            let (one, all, bf16) = (median(&mut ones), median(&mut alls), median(&mut bf16s));
+            // The fastest PyTorch configuration measured, against ours in bf16.
+            let best_torch = [&eagers, &compileds, &t_bf16s, &t_bf16cs]
+                .iter()
+                .filter(|v| !v.is_empty())
+                .map(|v| median(&mut (*v).clone()))
+                .fold(f64::INFINITY, f64::min);
             let cell = |v: &mut Vec<f64>| {
                 if v.is_empty() {
                     "not run".to_string()
@@ -226,6 +264,12 @@ pub fn reward_model(
                 }
             };
             let (eager, compiled) = (cell(&mut eagers), cell(&mut compileds));
+            let (t_bf16, t_bf16c) = (cell(&mut t_bf16s), cell(&mut t_bf16cs));
+            let vs_best = if best_torch.is_finite() {
+                format!("{:.2}×", best_torch / bf16)
+            } else {
+                "—".to_string()
+            };
             let ratio = if ratios.is_empty() {
                 "—".to_string()
             } else {
@@ -239,8 +283,9 @@ pub fn reward_model(
             };
             let _ = writeln!(
                 out,
-                "| {} | {pairs} × {length} | {one:.4} | {all:.4} | {eager} | {compiled} | {ratio} |",
+                "| {} | {pairs} × {length} | {one:.4} | {bf16:.4} | {:.2}× | {all:.4} | {eager} | {compiled} | {t_bf16} | {t_bf16c} | {ratio} | {vs_best} |",
                 f.name,
+                one / bf16,
             );
             eprintln!(
                 "{} {pairs}×{length}: ours {one:.4} s/step (1 thread), {all:.4} ({threads}); PyTorch eager {eager}; ratio {ratio}",
@@ -265,8 +310,8 @@ pub fn reward_model(
     let _ = writeln!(out, "|---|---|---|---|");
     let labels = synthetic_labels(&ds, 10, 50, 3)?;
     for f in &families {
-        let batched = (f.run)(members, &ds, &labels, steps)?;
-        let single = (f.run)(1, &ds, &labels, steps)?;
+        let batched = (f.run)(members, &ds, &labels, steps, Precision::Fp32)?;
+        let single = (f.run)(1, &ds, &labels, steps, Precision::Fp32)?;
         let sequential = single * members as f64;
         let _ = writeln!(
             out,
