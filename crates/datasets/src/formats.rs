@@ -212,15 +212,24 @@ pub fn read_d4rl_hdf5(path: impl AsRef<Path>) -> Result<OfflineDataset> {
     assemble_d4rl(path, &mut |k| h5_array(path, &file, k), "d4rl-hdf5")
 }
 
-/// Writes `dataset` in the D4RL HDF5 layout (gzip-compressed chunks; booleans as `u8`),
-/// with its source, recipe and content hash as attributes. Written to a temporary file and
-/// renamed, so a crash never leaves half a file.
+/// Rows per chunk of the 2-D datasets pbrl writes. hdf5-pure 0.47 encodes a chunk dimension
+/// of 65 536 or more with the wrong byte width in the layout message, and libhdf5 (h5py,
+/// D4RL, Minari) then refuses the dataset ("stored chunk dimension encoding length does not
+/// match value calculated from chunk dimensions"); below 65 536 its files read everywhere
+/// (tested with h5py). 16 384 rows of 39 floats are 2.5 MB per chunk.
+pub const HDF5_CHUNK_ROWS: u64 = 16_384;
+
+/// Writes `dataset` in the D4RL HDF5 layout (gzip-compressed chunks of at most
+/// [`HDF5_CHUNK_ROWS`] rows; `terminals` and `timeouts` as h5py's booleans, an enum over
+/// `int8` with members FALSE = 0 and TRUE = 1, which numpy reads as `bool`), with its source,
+/// recipe and content hash as attributes. Written to a temporary file and renamed, so a
+/// crash never leaves half a file.
 pub fn write_d4rl_hdf5(dataset: &OfflineDataset, path: impl AsRef<Path>) -> Result<()> {
     let path = path.as_ref();
     let c = dataset.columns();
     let n = dataset.len() as u64;
     let mut fb = FileBuilder::new();
-    let chunk = n.clamp(1, 65_536);
+    let chunk = n.clamp(1, HDF5_CHUNK_ROWS);
     fb.create_dataset("observations")
         .with_f32_data(&c.observations)
         .with_shape(&[n, c.obs_dim as u64])
@@ -242,11 +251,16 @@ pub fn write_d4rl_hdf5(dataset: &OfflineDataset, path: impl AsRef<Path>) -> Resu
             .with_shape(&[n]);
     }
     let as_u8 = |v: &[bool]| v.iter().map(|&b| u8::from(b)).collect::<Vec<u8>>();
+    let h5py_bool = hdf5_pure::EnumTypeBuilder::with_base(hdf5_pure::make_i8_type())
+        .value("FALSE", 0)
+        .value("TRUE", 1)
+        .build()
+        .map_err(|e| fail(path, format!("cannot build the boolean type: {e}")))?;
     fb.create_dataset("terminals")
-        .with_u8_data(&as_u8(&c.terminals))
+        .with_enum_u8_data(h5py_bool.clone(), &as_u8(&c.terminals))
         .with_shape(&[n]);
     fb.create_dataset("timeouts")
-        .with_u8_data(&as_u8(&c.timeouts))
+        .with_enum_u8_data(h5py_bool, &as_u8(&c.timeouts))
         .with_shape(&[n]);
     let meta = dataset.metadata();
     fb.set_attr(

@@ -90,6 +90,71 @@ fn our_writers_round_trip_every_column() {
     assert_eq!(back.hash(), ds.hash());
 }
 
+/// A dataset of `episodes` × 100 steps (observation 3, action 2).
+fn long(episodes: usize) -> OfflineDataset {
+    let mut b = DatasetBuilder::new(3, 2, true);
+    for e in 0..episodes {
+        for t in 0..100 {
+            let o = [e as f32, t as f32, 0.25];
+            let n = [e as f32, t as f32 + 1.0, 0.25];
+            b.push(Transition {
+                observation: &o,
+                action: &[0.01 * t as f32, -0.5],
+                next_observation: &n,
+                reward: Some((e % 7) as f32),
+                terminal: e % 3 == 0 && t == 99,
+                timeout: e % 3 != 0 && t == 99,
+            })
+            .unwrap();
+        }
+        b.end_episode();
+    }
+    b.finish("long", serde_json::json!({})).unwrap()
+}
+
+#[test]
+fn large_hdf5_files_we_write_read_back_here_and_in_h5py() {
+    // 70 000 rows: more than one chunk, and more rows than hdf5-pure can encode as a single
+    // chunk dimension libhdf5 accepts (see HDF5_CHUNK_ROWS).
+    let ds = long(700);
+    let dir = tempfile::tempdir().unwrap();
+    let h5 = dir.path().join("big.hdf5");
+    write_d4rl_hdf5(&ds, &h5).unwrap();
+    let back = read_d4rl_hdf5(&h5).unwrap();
+    assert_eq!(back.columns(), ds.columns());
+    // The reference reader, when an interpreter with h5py is at hand (CI's simulator venv).
+    if let Some(python) = std::env::var_os("PBRL_SIM_PYTHON") {
+        let script = format!(
+            "import h5py, numpy as np\n\
+             with h5py.File(r'{p}', 'r') as f:\n\
+             \x20   o, a, r = f['observations'][:], f['actions'][:], f['rewards'][:]\n\
+             \x20   t, u = f['terminals'][:], f['timeouts'][:]\n\
+             \x20   assert o.shape == (70000, 3) and o.dtype == np.float32, o.shape\n\
+             \x20   assert a.shape == (70000, 2) and f['next_observations'].shape == (70000, 3)\n\
+             \x20   assert t.dtype == np.bool_ and u.dtype == np.bool_, (t.dtype, u.dtype)\n\
+             \x20   assert float(o[69999, 0]) == 699.0 and float(o[69999, 1]) == 99.0\n\
+             \x20   assert int(t.sum()) == 234 and int(u.sum()) == 466\n\
+             \x20   print(float(r.sum()), float(a[:, 0].sum()))\n",
+            p = h5.display()
+        );
+        let out = std::process::Command::new(python)
+            .args(["-c", &script])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "h5py could not read our file: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        let want_r: f64 = (0..700).map(|e| (e % 7) as f64 * 100.0).sum();
+        assert!(
+            text.starts_with(&format!("{want_r:.1} ")),
+            "{text} vs {want_r}"
+        );
+    }
+}
+
 #[test]
 fn malformed_files_give_errors_naming_file_and_key() {
     let ds = sample();
