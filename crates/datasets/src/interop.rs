@@ -308,6 +308,19 @@ pub fn import_unirlhf_labels(
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let suffix = &name[prefix.len()..];
+    // Uni-RLHF names its files `…_num_<queries>_len_<segment length>_…`: a length that
+    // contradicts the name would cut every segment at the wrong end.
+    if let Some(named) = named_segment_length(suffix) {
+        if named != segment_length {
+            return Err(fail(
+                &fl,
+                format!(
+                    "the file name says segments of {named} steps (`len_{named}`), but segment \
+                     length {segment_length} was given"
+                ),
+            ));
+        }
+    }
     let f1 = find_file(
         dir,
         |n| n == format!("indices_1_{suffix}"),
@@ -361,6 +374,13 @@ pub fn import_unirlhf_labels(
         indexing,
         teacher,
     )
+}
+
+/// The `len_<n>` field of a Uni-RLHF file name, when it has one.
+fn named_segment_length(name: &str) -> Option<usize> {
+    let rest = &name[name.find("len_")? + 4..];
+    let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+    digits.parse().ok()
 }
 
 /// What an export wrote.

@@ -113,6 +113,20 @@ fn uni_rlhf_human_and_scripted_labels_import() {
         );
         assert_eq!(report.queries, n);
         assert_eq!(set.len(), report.imported);
+        // The file names say `len_200`: another length is refused, naming the file.
+        let err = import_unirlhf_labels(
+            data("unirlhf-hopper-medium-replay-v2"),
+            &ds,
+            50,
+            which,
+            FlatIndexing::QlearningDataset,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("len_200") && err.contains("segment length 50") && err.contains(".pkl"),
+            "{err}"
+        );
         assert!(report.imported > 1000, "{which:?}: {report:?}");
         assert!(set.records().iter().all(|r| r.first.segment.length == 200));
         assert!(set
