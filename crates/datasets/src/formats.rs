@@ -202,7 +202,29 @@ fn open_h5(path: &Path) -> Result<File> {
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
         });
     }
-    File::open_streaming(path).map_err(|e| fail(path, format!("not a readable HDF5 file: {e}")))
+    let file = File::open_streaming(path)
+        .map_err(|e| fail(path, format!("not a readable HDF5 file: {e}")))?;
+    // A cut-off file (an interrupted download or copy) can still parse when the cut falls
+    // after the keys a reader visits; libhdf5 refuses it by the end-of-file address the
+    // superblock stores, and so do we.
+    let sb = file.superblock();
+    let stored_end = sb.base_address.get().saturating_add(sb.eof_address);
+    let actual = std::fs::metadata(path)
+        .map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?
+        .len();
+    if sb.eof_address != u64::MAX && actual < stored_end {
+        return Err(fail(
+            path,
+            format!(
+                "truncated: its superblock says the file ends at byte {stored_end}, but it has \
+                 {actual} bytes (an interrupted download or copy?)"
+            ),
+        ));
+    }
+    Ok(file)
 }
 
 /// Reads a D4RL-layout HDF5 file (as `d4rl` or h5py writes it).

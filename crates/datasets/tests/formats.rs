@@ -166,6 +166,16 @@ fn malformed_files_give_errors_naming_file_and_key() {
     std::fs::write(&h5, &bytes[..bytes.len() / 3]).unwrap();
     let err = read_d4rl_hdf5(&h5).unwrap_err().to_string();
     assert!(err.contains("t.hdf5"), "{err}");
+    // Cut only at the very end (past every key): still refused, as truncated.
+    let full = dir.path().join("end.hdf5");
+    write_d4rl_hdf5(&ds, &full).unwrap();
+    let bytes = std::fs::read(&full).unwrap();
+    std::fs::write(&full, &bytes[..bytes.len() - 1]).unwrap();
+    let err = read_d4rl_hdf5(&full).unwrap_err().to_string();
+    assert!(
+        err.contains("end.hdf5") && err.contains("truncated"),
+        "{err}"
+    );
     let npz = dir.path().join("t.npz");
     write_npz(&ds, &npz, true).unwrap();
     let bytes = std::fs::read(&npz).unwrap();
