@@ -308,7 +308,8 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Reads a Minari dataset file (HDF5, one group `episode_<i>` per episode with
-/// `observations [T+1, obs]`, `actions [T, act]`, `rewards`, `terminations`, `truncations`).
+/// `observations [T+1, obs]` — or, for goal-conditioned datasets, an `observations` group of
+/// arrays concatenated in [`DICT_OBSERVATION_ORDER`] — `actions [T, act]`, `rewards`, `terminations`, `truncations`).
 pub fn read_minari_hdf5(path: impl AsRef<Path>) -> Result<OfflineDataset> {
     let path = path.as_ref();
     let file = open_h5(path)?;
@@ -337,7 +338,10 @@ pub fn read_minari_hdf5(path: impl AsRef<Path>) -> Result<OfflineDataset> {
                 .ok_or_else(|| fail(path, format!("group `{g}`: missing `{k}`")))
         };
         let (obs, act, rew, term, trunc) = (
-            get("observations")?,
+            match h5_array(path, &file, &format!("{g}/observations"))? {
+                Some(a) => a,
+                None => dict_observations(path, &file, g)?,
+            },
             get("actions")?,
             get("rewards")?,
             get("terminations")?,
@@ -403,6 +407,69 @@ pub fn read_minari_hdf5(path: impl AsRef<Path>) -> Result<OfflineDataset> {
         serde_json::json!({ "read_from": path.display().to_string(), "format": "minari-hdf5" });
     OfflineDataset::from_columns(c, path.display().to_string(), recipe)
         .map_err(|e| fail(path, e.to_string()))
+}
+
+/// The order a Minari episode's Dict observation keys are concatenated in: `achieved_goal`,
+/// `observation`, `desired_goal` (the simulator bridge's order for gymnasium-robotics dict
+/// observations, so a policy trained on the file sees what the bridge hands it), then any
+/// other keys sorted by name.
+pub const DICT_OBSERVATION_ORDER: [&str; 3] = ["achieved_goal", "observation", "desired_goal"];
+
+/// A Minari episode's Dict observation (`{g}/observations` a group of `[T+1, d_k]` arrays),
+/// concatenated per row in [`DICT_OBSERVATION_ORDER`].
+fn dict_observations(path: &Path, file: &File, g: &str) -> Result<Array> {
+    let at = format!("{g}/observations");
+    let group = file
+        .group(&at)
+        .map_err(|_| fail(path, format!("group `{g}`: missing `observations`")))?;
+    let mut keys = group
+        .datasets()
+        .map_err(|e| fail(path, format!("`{at}`: {e}")))?;
+    if keys.is_empty() {
+        return Err(fail(
+            path,
+            format!("`{at}`: an observation group with no arrays"),
+        ));
+    }
+    keys.sort_by_key(|k| {
+        let rank = DICT_OBSERVATION_ORDER
+            .iter()
+            .position(|o| o == k)
+            .unwrap_or(DICT_OBSERVATION_ORDER.len());
+        (rank, k.clone())
+    });
+    let mut parts = Vec::with_capacity(keys.len());
+    for k in &keys {
+        let a = h5_array(path, file, &format!("{at}/{k}"))?
+            .ok_or_else(|| fail(path, format!("`{at}/{k}`: not an array")))?;
+        let rows = a.shape.first().copied().unwrap_or(0);
+        let width = a
+            .shape
+            .get(1..)
+            .map_or(1, |s| s.iter().product::<usize>().max(1));
+        parts.push((k, rows, width, a.values));
+    }
+    let rows = parts[0].1;
+    if let Some((k, r, ..)) = parts.iter().find(|p| p.1 != rows) {
+        return Err(fail(
+            path,
+            format!(
+                "`{at}/{k}` has {r} rows where `{at}/{}` has {rows}",
+                parts[0].0
+            ),
+        ));
+    }
+    let width: usize = parts.iter().map(|p| p.2).sum();
+    let mut values = Vec::with_capacity(rows * width);
+    for r in 0..rows {
+        for (_, _, w, v) in &parts {
+            values.extend_from_slice(&v[r * w..(r + 1) * w]);
+        }
+    }
+    Ok(Array {
+        shape: vec![rows, width],
+        values,
+    })
 }
 
 /// Parses one `.npy` member.

@@ -54,7 +54,10 @@ pub use dataset::{
     Transition,
 };
 pub use error::{Error, Result};
-pub use formats::{read_d4rl_hdf5, read_minari_hdf5, read_npz, write_d4rl_hdf5, write_npz};
+pub use formats::{
+    read_d4rl_hdf5, read_minari_hdf5, read_npz, write_d4rl_hdf5, write_npz, DICT_OBSERVATION_ORDER,
+    HDF5_CHUNK_ROWS,
+};
 pub use interop::{
     export_pt_labels, export_unirlhf_labels, import_pt_labels, import_unirlhf_labels, ExportReport,
     FlatIndexing, ImportReport, UniRlhfLabels,

@@ -156,6 +156,61 @@ fn large_hdf5_files_we_write_read_back_here_and_in_h5py() {
 }
 
 #[test]
+fn minari_dict_observations_concatenate_in_the_bridge_order() {
+    // Two episodes of a goal-conditioned Minari layout (PointMaze / AntMaze): observations
+    // is a group of `observation` [T+1, 4], `achieved_goal` and `desired_goal` [T+1, 2].
+    let mut fb = hdf5_pure::FileBuilder::new();
+    let t = 3usize;
+    for e in 0..2 {
+        let mut g = fb.create_group(&format!("episode_{e}"));
+        let mut o = g.create_group("observations");
+        let col = |base: f32, w: usize| -> Vec<f32> {
+            (0..(t + 1) * w)
+                .map(|i| base + (e * 100 + i) as f32)
+                .collect()
+        };
+        o.create_dataset("observation")
+            .with_f32_data(&col(0.0, 4))
+            .with_shape(&[(t + 1) as u64, 4]);
+        o.create_dataset("desired_goal")
+            .with_f32_data(&col(0.5, 2))
+            .with_shape(&[(t + 1) as u64, 2]);
+        o.create_dataset("achieved_goal")
+            .with_f32_data(&col(0.25, 2))
+            .with_shape(&[(t + 1) as u64, 2]);
+        g.add_group(o.finish());
+        g.create_dataset("actions")
+            .with_f32_data(&vec![0.1; t * 2])
+            .with_shape(&[t as u64, 2]);
+        g.create_dataset("rewards").with_f32_data(&vec![1.0; t]);
+        g.create_dataset("terminations")
+            .with_u8_data(&[0, 0, u8::from(e == 0)]);
+        g.create_dataset("truncations")
+            .with_u8_data(&[0, 0, u8::from(e == 1)]);
+        fb.add_group(g.finish());
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("dict.hdf5");
+    std::fs::write(&p, fb.finish().unwrap()).unwrap();
+    let ds = read_minari_hdf5(&p).unwrap();
+    assert_eq!((ds.obs_dim(), ds.len()), (8, 6));
+    let c = ds.columns();
+    // Row 0 of episode 0: achieved_goal [0.25, 1.25], observation [0..4), desired_goal [0.5, 1.5].
+    assert_eq!(
+        &c.observations[..8],
+        &[0.25, 1.25, 0.0, 1.0, 2.0, 3.0, 0.5, 1.5]
+    );
+    // next_observations are the T+1 rows: row 1 of episode 0.
+    assert_eq!(
+        &c.next_observations[..8],
+        &[2.25, 3.25, 4.0, 5.0, 6.0, 7.0, 2.5, 3.5]
+    );
+    assert_eq!(c.terminals, vec![false, false, true, false, false, false]);
+    assert_eq!(c.timeouts, vec![false, false, false, false, false, true]);
+    assert_eq!(datasets::DICT_OBSERVATION_ORDER[0], "achieved_goal");
+}
+
+#[test]
 fn malformed_files_give_errors_naming_file_and_key() {
     let ds = sample();
     let dir = tempfile::tempdir().unwrap();
