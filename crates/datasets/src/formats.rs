@@ -136,6 +136,9 @@ fn assemble_d4rl(
         "read_from": path.display().to_string(),
         "format": source,
         "dropped_timeout_steps_without_next_observation": dropped,
+        // Without next observations the rows kept are exactly `d4rl.qlearning_dataset`'s
+        // transitions, in its order: flat label indices address them directly.
+        QLEARNING_ORDER: next.is_none(),
     });
     OfflineDataset::from_columns(c, path.display().to_string(), recipe)
         .map_err(|e| fail(path, e.to_string()))
@@ -226,6 +229,11 @@ fn open_h5(path: &Path) -> Result<File> {
     }
     Ok(file)
 }
+
+/// The recipe field that says a dataset's rows are already `d4rl.qlearning_dataset`'s
+/// transitions (read from a D4RL file without `next_observations`, whose timeout steps and
+/// last step were dropped as that function drops them).
+pub const QLEARNING_ORDER: &str = "rows_are_qlearning_dataset_order";
 
 /// Reads a D4RL-layout HDF5 file (as `d4rl` or h5py writes it).
 pub fn read_d4rl_hdf5(path: impl AsRef<Path>) -> Result<OfflineDataset> {

@@ -113,10 +113,19 @@ fn find_file(dir: &Path, pred: impl Fn(&str) -> bool, what: &str) -> Result<Path
 }
 
 /// The raw transition index of every flat index.
+/// The dataset row of every flat index. `QlearningDataset` means the order of
+/// `d4rl.qlearning_dataset` on the *file*: when the dataset was read from a file without
+/// `next_observations`, the reader already dropped what that function drops (each timeout
+/// step and the last one, marking the previous step a timeout) and the rows are its order;
+/// otherwise its drop is applied here. Which case holds is read from the dataset's recipe,
+/// never guessed by the caller.
 fn flat_to_raw(dataset: &OfflineDataset, indexing: FlatIndexing) -> Vec<usize> {
     let n = dataset.len();
+    let already =
+        dataset.metadata().recipe[crate::formats::QLEARNING_ORDER].as_bool() == Some(true);
     match indexing {
         FlatIndexing::Raw => (0..n).collect(),
+        FlatIndexing::QlearningDataset if already => (0..n).collect(),
         FlatIndexing::QlearningDataset => {
             let timeouts = &dataset.columns().timeouts;
             (0..n.saturating_sub(1)).filter(|&i| !timeouts[i]).collect()
@@ -577,4 +586,69 @@ pub fn export_unirlhf_labels(
         &mut report,
     )?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `d4rl.qlearning_dataset`'s transitions of a file with `timeouts`: every row but the
+    /// last, skipping timeout rows (its `for i in range(N - 1)` loop).
+    fn qlearning_rows(timeouts: &[bool]) -> Vec<usize> {
+        (0..timeouts.len() - 1).filter(|&i| !timeouts[i]).collect()
+    }
+
+    /// A 5-episode D4RL-layout file whose observation is the file row, episodes of 200, 101,
+    /// 200, 400 and 99 steps ending in timeouts (the AntMaze layout), with or without
+    /// `next_observations`.
+    fn file(with_next: bool, dir: &Path) -> (std::path::PathBuf, Vec<bool>) {
+        let lens = [200usize, 101, 200, 400, 99];
+        let n: usize = lens.iter().sum();
+        let mut timeouts = vec![false; n];
+        let mut end = 0;
+        for l in lens {
+            end += l;
+            timeouts[end - 1] = true;
+        }
+        let obs: Vec<f32> = (0..n).map(|i| i as f32).collect();
+        let mut fb = hdf5_pure::FileBuilder::new();
+        fb.create_dataset("observations")
+            .with_f32_data(&obs)
+            .with_shape(&[n as u64, 1]);
+        if with_next {
+            let next: Vec<f32> = (0..n).map(|i| i as f32 + 1.0).collect();
+            fb.create_dataset("next_observations")
+                .with_f32_data(&next)
+                .with_shape(&[n as u64, 1]);
+        }
+        fb.create_dataset("actions")
+            .with_f32_data(&vec![0.0; n])
+            .with_shape(&[n as u64, 1]);
+        fb.create_dataset("rewards").with_f32_data(&vec![0.0; n]);
+        fb.create_dataset("terminals").with_u8_data(&vec![0; n]);
+        fb.create_dataset("timeouts")
+            .with_u8_data(&timeouts.iter().map(|&t| u8::from(t)).collect::<Vec<_>>());
+        let p = dir.join(format!("f{with_next}.hdf5"));
+        std::fs::write(&p, fb.finish().unwrap()).unwrap();
+        (p, timeouts)
+    }
+
+    #[test]
+    fn qlearning_indices_address_the_same_file_rows_in_both_layouts() {
+        let dir = tempfile::tempdir().unwrap();
+        for with_next in [false, true] {
+            let (p, timeouts) = file(with_next, dir.path());
+            let ds = crate::read_d4rl_hdf5(&p).unwrap();
+            let flat = flat_to_raw(&ds, FlatIndexing::QlearningDataset);
+            let want = qlearning_rows(&timeouts);
+            assert_eq!(flat.len(), want.len(), "with_next={with_next}");
+            for (q, (&row, &file_row)) in flat.iter().zip(&want).enumerate() {
+                assert_eq!(
+                    ds.columns().observations[row],
+                    file_row as f32,
+                    "with_next={with_next}: flat index {q}"
+                );
+            }
+        }
+    }
 }
