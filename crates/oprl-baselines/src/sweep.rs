@@ -100,14 +100,55 @@ pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
     Ok(Some(r))
 }
 
+/// The lock file of a results directory.
+pub const LOCK_FILE: &str = ".sweep.lock";
+
+/// An OS advisory lock (`flock`) on a results directory, held while a sweep writes to it and
+/// released when dropped or when the process dies, so two sweeps never compute the same
+/// cells side by side.
+#[derive(Debug)]
+pub struct SweepLock {
+    _file: std::fs::File,
+}
+
+impl SweepLock {
+    /// Creates `dir` if needed and takes its lock, or fails at once with [`Error::Busy`].
+    pub fn acquire(dir: &Path) -> Result<SweepLock> {
+        let io = |source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let lock = dir.join(LOCK_FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock)
+            .map_err(|source| Error::Io {
+                path: lock.clone(),
+                source,
+            })?;
+        match file.try_lock() {
+            Ok(()) => Ok(SweepLock { _file: file }),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy {
+                dir: dir.to_path_buf(),
+                lock,
+            }),
+            Err(std::fs::TryLockError::Error(source)) => Err(Error::Io { path: lock, source }),
+        }
+    }
+}
+
 /// Runs every unfinished cell of `spec` under `dir` on `workers` threads (0: one per core)
-/// and returns all results in cell order.
+/// and returns all results in cell order. Holds the directory's [`SweepLock`] throughout.
 pub fn run_sweep(
     spec: &SweepSpec,
     dir: &Path,
     workers: usize,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Vec<CellResult>> {
+    let _lock = SweepLock::acquire(dir)?;
     let cells = spec.cells();
     let total = cells.len();
     let mut done_before = 0;
@@ -136,6 +177,28 @@ pub fn run_sweep(
         });
         Ok(r)
     })
+}
+
+#[cfg(test)]
+mod lock_tests {
+    use super::*;
+
+    #[test]
+    fn a_second_sweep_on_one_directory_is_refused_until_the_first_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("results");
+        let first = SweepLock::acquire(&out).unwrap();
+        let err = SweepLock::acquire(&out).unwrap_err().to_string();
+        assert!(
+            err.contains("another sweep") && err.contains(LOCK_FILE),
+            "{err}"
+        );
+        drop(first);
+        assert!(
+            SweepLock::acquire(&out).is_ok(),
+            "released when the first ends"
+        );
+    }
 }
 
 /// Mean, standard deviation and count of the scores of one method on one task.

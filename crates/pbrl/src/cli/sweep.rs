@@ -230,7 +230,8 @@ pub(super) fn sweep(
             .map(|t| format!("\n{t}"))
             .unwrap_or_default()
     );
-    std::fs::write(out.join("table.md"), &table)
+    // Atomically: a kill mid-write leaves the previous table, never an empty one.
+    datasets::write_atomic(&out.join("table.md"), table.as_bytes())
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
     say!("{table}");
     eprintln!(
