@@ -41,11 +41,26 @@ pub enum DatagenCommand {
     },
 }
 
+/// Whether `out` names an `.npz` archive (else HDF5); any other extension is an error,
+/// checked before the data are generated.
+fn is_npz(out: &std::path::Path) -> anyhow::Result<bool> {
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("npz") => Ok(true),
+        Some("hdf5" | "h5") => Ok(false),
+        other => anyhow::bail!(
+            "{}: the output's extension decides its format; expected .hdf5, .h5 or .npz, found {}",
+            out.display(),
+            other.map_or("none".to_string(), |e| format!(".{e}"))
+        ),
+    }
+}
+
 fn write_dataset(ds: &datasets::OfflineDataset, out: &std::path::Path) -> anyhow::Result<()> {
+    let npz = is_npz(out)?;
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    if out.extension().is_some_and(|e| e == "npz") {
+    if npz {
         datasets::write_npz(ds, out, true)?;
     } else {
         datasets::write_d4rl_hdf5(ds, out)?;
@@ -55,6 +70,13 @@ fn write_dataset(ds: &datasets::OfflineDataset, out: &std::path::Path) -> anyhow
 
 pub(super) fn datagen(cmd: &DatagenCommand) -> anyhow::Result<()> {
     let started = Instant::now();
+    match cmd {
+        DatagenCommand::Metaworld { out: Some(o), .. }
+        | DatagenCommand::Maze { out: Some(o), .. } => {
+            is_npz(o)?;
+        }
+        _ => {}
+    }
     let (ds, success, out) = match cmd {
         DatagenCommand::Metaworld {
             task,
@@ -127,4 +149,26 @@ pub enum SimCommand {
         #[arg(long, default_value = "python3")]
         python: String,
     },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_output_extension_is_checked() {
+        assert!(!is_npz(std::path::Path::new("d/x.hdf5")).unwrap());
+        assert!(is_npz(std::path::Path::new("x.npz")).unwrap());
+        let err = is_npz(std::path::Path::new("x.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("x.txt") && err.contains(".txt") && err.contains(".npz"),
+            "{err}"
+        );
+        assert!(is_npz(std::path::Path::new("noext"))
+            .unwrap_err()
+            .to_string()
+            .contains("none"));
+    }
 }
