@@ -355,6 +355,45 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     })
 }
 
+/// Refuses a directory that already holds another cell's `config.json` (another method,
+/// task, seed, scale or overrides): running there would mix its files with this cell's and
+/// overwrite its labels.
+fn refuse_other_cell(dir: &Path, spec: &CellSpec) -> Result<()> {
+    let path = dir.join("config.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(source) => return Err(Error::Io { path, source }),
+    };
+    let problem = match serde_json::from_str::<CellSpec>(&text) {
+        Ok(other) if &other == spec => return Ok(()),
+        Ok(other) => format!(
+            "{} holds another cell ({} on {}, seed {}, scale {}{}); its files are kept: \
+             use another directory or remove it",
+            path.display(),
+            other.method.name,
+            other.task.name(),
+            other.seed,
+            other.scale.name(),
+            if other.overrides.is_empty() {
+                String::new()
+            } else {
+                format!(" with {}", other.overrides.describe())
+            }
+        ),
+        Err(e) => format!(
+            "{} is not a cell configuration ({e}); its files are kept: use another directory \
+             or remove it",
+            path.display()
+        ),
+    };
+    Err(Error::Config {
+        config: "cell",
+        field: "directory",
+        problem,
+    })
+}
+
 /// Runs one cell; with `dir`, writes `config.json`, `labels.json` (learned rewards) and,
 /// last and atomically, `result.json` into it.
 pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
@@ -366,6 +405,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
             path: d.to_path_buf(),
             source,
         })?;
+        refuse_other_cell(d, spec)?;
         write_json(&d.join("config.json"), spec)?;
     }
     let mut timings = Timings::default();

@@ -284,6 +284,24 @@ mod tests {
         old.as_object_mut().expect("an object").remove("settings");
         let read = CellResult::from_json(&old.to_string()).expect("readable");
         assert_eq!(read.spec.scale, Scale::CpuV1);
+
+        // The same cell reruns in its own directory (its config.json reads back equal) ...
+        run_cell(&spec, Some(&cell)).expect("the same cell reruns in place");
+        // ... and another cell's directory is refused before anything in it is touched.
+        let labels_before = std::fs::read_dir(&cell).expect("listable").count();
+        let seed1 = CellSpec {
+            seed: 1,
+            ..spec.clone()
+        };
+        let e = run_cell(&seed1, Some(&cell)).expect_err("another cell's directory");
+        assert!(
+            e.to_string().contains("holds another cell") && e.to_string().contains("seed 0"),
+            "{e}"
+        );
+        assert_eq!(
+            std::fs::read_dir(&cell).expect("listable").count(),
+            labels_before
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
