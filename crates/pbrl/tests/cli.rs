@@ -112,6 +112,36 @@ fn bad_flags_and_config_files_fail_with_a_clear_message() {
         "{err}"
     );
 
+    // Two method files under one name, differing: refused (they would share cells).
+    let pt = include_str!("../../oprl-baselines/methods/pt.json");
+    let (a, b) = (tmp.path().join("a.json"), tmp.path().join("b.json"));
+    std::fs::write(&a, pt).unwrap();
+    std::fs::write(&b, pt.replace("\"budget\": 10", "\"budget\": 5")).unwrap();
+    assert_ne!(
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        "the files differ"
+    );
+    let methods = format!("{},{}", a.display(), b.display());
+    let o = pbrl(&[
+        "ablate",
+        "--scale",
+        "tiny",
+        "--tasks",
+        "maze-umaze",
+        "--seeds",
+        "1",
+        "--methods",
+        &methods,
+        "--out",
+        tmp.path().join("dup").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("both named `pt`") && err.contains("rename"),
+        "{err}"
+    );
+
     let o = pbrl(&["chain", "--figure", "3"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("possible values"));

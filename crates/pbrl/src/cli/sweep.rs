@@ -143,7 +143,7 @@ pub(super) fn sweep(
     let scale = args.scale;
     let overrides = args.settings.overrides()?;
     let settings = scale.settings().with(&overrides)?;
-    let mut methods = if args.methods.is_empty() {
+    let methods = if args.methods.is_empty() {
         default_methods
     } else {
         args.methods
@@ -160,17 +160,23 @@ pub(super) fn sweep(
             tasks.push(task);
         }
     }
-    let mut seen = std::collections::HashSet::new();
-    methods.retain(|m| {
-        let first = seen.insert(m.name.clone());
-        if !first {
-            eprintln!(
+    // One name, one configuration: a repeat runs once; two different methods under one name
+    // (two method files, say) would share cell directories, so they are refused.
+    let mut unique: Vec<oprl_baselines::MethodConfig> = Vec::new();
+    for m in methods {
+        match unique.iter().find(|u| u.name == m.name) {
+            Some(u) if *u == m => eprintln!(
                 "pbrl {command}: method `{}` is listed twice; it runs once",
                 m.name
-            );
+            ),
+            Some(_) => anyhow::bail!(
+                "two different methods are both named `{}` (a method file's `name` must be unique); rename one",
+                m.name
+            ),
+            None => unique.push(m),
         }
-        first
-    });
+    }
+    let mut methods = unique;
     if let Some(budgets) = budgets {
         methods = methods
             .iter()
