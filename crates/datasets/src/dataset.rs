@@ -66,13 +66,23 @@ fn check_len(column: &'static str, found: usize, rows: usize, width: usize) -> R
     Ok(())
 }
 
-fn check_finite(column: &str, values: &[f32]) -> Result<()> {
+/// Every value of a `[rows, width]` column finite; the error names the row (the
+/// transition) and the column of the first that is not.
+fn check_finite(column: &str, values: &[f32], width: usize) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(Error::NonFinite {
-            what: format!("dataset column `{column}`"),
-            index,
-            value: values[index],
-        }),
+        Some(index) => {
+            let w = width.max(1);
+            Err(Error::NonFinite {
+                what: format!(
+                    "dataset column `{column}`, transition {} of {}, entry {} of {w}",
+                    index / w,
+                    values.len() / w,
+                    index % w
+                ),
+                index,
+                value: values[index],
+            })
+        }
         None => Ok(()),
     }
 }
@@ -171,11 +181,11 @@ impl OfflineDataset {
         check_len("timeouts", c.timeouts.len(), n, 1)?;
         if let Some(r) = &c.rewards {
             check_len("rewards", r.len(), n, 1)?;
-            check_finite("rewards", r)?;
+            check_finite("rewards", r, 1)?;
         }
-        check_finite("observations", &c.observations)?;
-        check_finite("actions", &c.actions)?;
-        check_finite("next_observations", &c.next_observations)?;
+        check_finite("observations", &c.observations, c.obs_dim)?;
+        check_finite("actions", &c.actions, c.act_dim)?;
+        check_finite("next_observations", &c.next_observations, c.obs_dim)?;
         let offsets = &c.episode_offsets;
         if offsets.first() != Some(&0) || offsets.last() != Some(&n) {
             return Err(Error::InvalidDataset(format!(

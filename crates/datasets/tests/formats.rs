@@ -311,7 +311,9 @@ fn malformed_files_give_errors_naming_file_and_key() {
     );
     let err = read_npz(&p).unwrap_err().to_string();
     assert!(
-        err.contains("nan.npz") && err.contains("not finite"),
+        err.contains("nan.npz")
+            && err.contains("not finite")
+            && err.contains("`observations`, transition 1 of 2, entry 0 of 1"),
         "{err}"
     );
     // Not a file at all.
