@@ -34,14 +34,23 @@ where
     }
     .clamp(1, n.max(1));
     let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::atomic::AtomicBool::new(false);
     let slots: Vec<std::sync::Mutex<Option<crate::Result<T>>>> =
         (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    // After a failure no new item starts (the running ones finish), and every failure is
+    // reported, not only the first.
     let work = || loop {
+        if failed.load(std::sync::atomic::Ordering::SeqCst) {
+            break;
+        }
         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         if i >= n {
             break;
         }
         let r = f(i);
+        if r.is_err() {
+            failed.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
         if let Ok(mut slot) = slots[i].lock() {
             *slot = Some(r);
         }
@@ -70,14 +79,87 @@ where
         }
         Ok::<(), crate::Error>(())
     })?;
-    slots
+    let results: Vec<Option<crate::Result<T>>> = slots
+        .into_iter()
+        .map(|s| s.into_inner().ok().flatten())
+        .collect();
+    if failed.into_inner() {
+        let mut errors: Vec<(usize, crate::Error)> = results
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, r)| match r {
+                Some(Err(e)) => Some((i, e)),
+                _ => None,
+            })
+            .collect();
+        let not_started = n - next.into_inner().min(n);
+        return Err(match errors.len() {
+            1 if not_started == 0 => errors.remove(0).1,
+            _ => crate::Error::Worker(format!(
+                "{} of {n} items failed{}: {}",
+                errors.len(),
+                if not_started > 0 {
+                    format!(" ({not_started} not started after the first failure)")
+                } else {
+                    String::new()
+                },
+                errors
+                    .iter()
+                    .map(|(i, e)| format!("item {i}: {e}"))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )),
+        });
+    }
+    results
         .into_iter()
         .enumerate()
-        .map(|(i, s)| {
-            s.into_inner()
-                .ok()
-                .flatten()
-                .unwrap_or_else(|| Err(crate::Error::Worker(format!("no result for item {i}"))))
+        .map(|(i, r)| {
+            r.unwrap_or_else(|| Err(crate::Error::Worker(format!("no result for item {i}"))))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failure_stops_new_items_and_every_failure_is_reported() {
+        let started = std::sync::atomic::AtomicUsize::new(0);
+        let r = parallel_map(100, 1, |i| {
+            started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            if i == 3 {
+                Err(crate::Error::Worker("cell 3 broke".into()))
+            } else {
+                Ok(i)
+            }
+        });
+        let e = r.unwrap_err().to_string();
+        assert_eq!(started.into_inner(), 4, "nothing starts after the failure");
+        assert!(
+            e.contains("1 of 100") && e.contains("cell 3 broke") && e.contains("96 not started"),
+            "{e}"
+        );
+        // Two workers, two failures (both running at once): both named.
+        let both = std::sync::Barrier::new(2);
+        let e = parallel_map(2, 2, |i| -> crate::Result<usize> {
+            both.wait();
+            Err(crate::Error::Worker(format!("broke {i}")))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("2 of 2") && e.contains("broke 0") && e.contains("broke 1"),
+            "{e}"
+        );
+        // One failure among items that all ran: that error itself.
+        let e = parallel_map(1, 1, |_| -> crate::Result<usize> {
+            Err(crate::Error::Worker("only".into()))
+        })
+        .unwrap_err()
+        .to_string();
+        assert_eq!(e, "worker thread failed: only");
+        assert_eq!(parallel_map(5, 2, Ok).unwrap(), vec![0, 1, 2, 3, 4]);
+    }
 }
