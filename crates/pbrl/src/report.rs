@@ -247,9 +247,16 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     let (methods, tasks) = rows_and_columns(&summary);
     let mut out = String::new();
     let seeds = summary.iter().map(|s| s.seeds).max().unwrap_or(0);
+    let fewest = summary.iter().map(|s| s.seeds).min().unwrap_or(0);
+    // A partly computed sweep: say so in the header and mark every entry of fewer seeds.
+    let over = if fewest == seeds {
+        format!("{seeds} seeds")
+    } else {
+        format!("{fewest}–{seeds} seeds (entries of fewer than {seeds} marked [n = …])")
+    };
     let _ = writeln!(
         out,
-        "Score (success rate x 100), mean ± std over {seeds} seeds, scale `{scale}` (reduced steps and networks: not the paper's numbers)\n"
+        "Score (success rate x 100), mean ± std over {over}, scale `{scale}` (reduced steps and networks: not the paper's numbers)\n"
     );
     let any_paper = methods.iter().any(|m| {
         tasks
@@ -265,6 +272,9 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
             match summary.iter().find(|s| &s.method == m && &s.task == t) {
                 Some(s) => {
                     let _ = write!(row, " {:.1} ± {:.1}", s.mean, s.std);
+                    if s.seeds < seeds {
+                        let _ = write!(row, " [n = {}]", s.seeds);
+                    }
                     if let Some((pm, ps)) = oprl_baselines::paper_score(t, m) {
                         let _ = write!(row, " ({pm:.1} ± {ps:.1})");
                     }
@@ -678,6 +688,26 @@ mod tests {
             settings: None,
             kernels: None,
         }
+    }
+
+    #[test]
+    fn rows_of_fewer_seeds_are_marked() {
+        let results = vec![
+            cell("pt", None, 0, 10.0, &[]),
+            cell("pt", None, 1, 30.0, &[]),
+            cell("opride", None, 0, 50.0, &[]),
+        ];
+        let t = score_table(&results, "cpu");
+        assert!(t.contains("over 1–2 seeds"), "{t}");
+        assert!(
+            t.contains("50.0 ± 0.0 [n = 1]") && t.contains("20.0 ± 14.1 |"),
+            "{t}"
+        );
+        let full = score_table(&results[..2], "cpu");
+        assert!(
+            full.contains("over 2 seeds") && !full.contains("[n ="),
+            "{full}"
+        );
     }
 
     #[test]
