@@ -87,12 +87,8 @@ pub struct ScaleSettings {
     /// Arithmetic of IQL's and the reward model's matrix products (fp32 master weights
     /// either way). Omitted from result files when fp32, so files written before it read
     /// the same.
-    #[serde(default, skip_serializing_if = "is_fp32")]
+    #[serde(default, skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
-}
-
-fn is_fp32(p: &Precision) -> bool {
-    *p == Precision::Fp32
 }
 
 impl ScaleSettings {

@@ -50,12 +50,8 @@ pub struct MlpConfig {
     pub dropout: f32,
     /// Arithmetic of the fused path's products (ReLU without dropout; the composed candle
     /// path is fp32); omitted from saved configs when fp32.
-    #[serde(skip_serializing_if = "is_fp32")]
+    #[serde(skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
-}
-
-fn is_fp32(p: &Precision) -> bool {
-    *p == Precision::Fp32
 }
 
 impl Default for MlpConfig {

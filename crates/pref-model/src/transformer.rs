@@ -66,12 +66,8 @@ pub struct TransformerConfig {
     pub token_order: TokenOrder,
     /// Arithmetic of the transformer blocks' affine products (embeddings, heads and
     /// attention scores stay fp32); omitted from saved configs when fp32.
-    #[serde(skip_serializing_if = "is_fp32")]
+    #[serde(skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
-}
-
-fn is_fp32(p: &Precision) -> bool {
-    *p == Precision::Fp32
 }
 
 impl Default for TransformerConfig {

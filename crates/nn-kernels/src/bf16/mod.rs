@@ -51,6 +51,12 @@ impl Precision {
             Precision::Bf16 => "bf16",
         }
     }
+
+    /// Whether it is the default, fp32 (configs omit the field then, so files written
+    /// before the setting existed read the same: `skip_serializing_if = "Precision::is_fp32"`).
+    pub fn is_fp32(&self) -> bool {
+        *self == Precision::Fp32
+    }
 }
 
 impl fmt::Display for Precision {

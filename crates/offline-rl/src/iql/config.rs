@@ -59,12 +59,8 @@ pub struct IqlConfig {
     pub seed: u64,
     /// Arithmetic of every network's matrix products (fp32 master weights either way);
     /// omitted from saved configs when fp32, so configs written before it read the same.
-    #[serde(skip_serializing_if = "is_fp32")]
+    #[serde(skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
-}
-
-fn is_fp32(p: &Precision) -> bool {
-    *p == Precision::Fp32
 }
 
 impl Default for IqlConfig {
