@@ -44,6 +44,7 @@ pub mod interop;
 pub mod journal;
 pub mod pickle;
 pub mod preference;
+pub mod seed;
 pub mod segment;
 pub mod testing;
 

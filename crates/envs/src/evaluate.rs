@@ -14,6 +14,9 @@ use crate::env::Env;
 use crate::error::{Error, Result};
 use crate::policy::Policy;
 
+/// The salt of an episode's action-noise stream (its reset uses the seed itself).
+const ACTION_NOISE_SALT: u64 = 0x243f_6a88_85a3_08d3;
+
 /// How a policy is evaluated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -80,7 +83,7 @@ pub fn run_episode(
     deterministic: bool,
 ) -> Result<EpisodeResult> {
     let mut obs = env.reset(seed)?;
-    let mut rng = StdRng::seed_from_u64(seed ^ 0x243f_6a88_85a3_08d3);
+    let mut rng = StdRng::seed_from_u64(datasets::seed::keyed(seed, 1, ACTION_NOISE_SALT));
     let mut out = EpisodeResult {
         episode_return: 0.0,
         length: 0,

@@ -369,3 +369,15 @@ fn one_update_moves_every_trained_parameter_tensor() {
         }
     }
 }
+
+#[test]
+fn agent_seeds_are_the_splitmix_derivation_they_always_were() {
+    // The formula before seed derivation moved to `datasets::seed`: results stay the same.
+    use rand::RngCore;
+    for (seed, k) in [(0u64, 0usize), (7, 1), (u64::MAX, 4)] {
+        let old =
+            nn_kernels::SplitMix64::new(seed ^ (k as u64).wrapping_mul(0xd605_bbb5_8c8a_bbd9))
+                .next_u64();
+        assert_eq!(crate::iql::agent_seed(seed, k), old);
+    }
+}

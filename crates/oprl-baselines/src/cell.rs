@@ -305,7 +305,6 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         }
     }
     let (label_loss, label_accuracy) = model.evaluate(dataset, &labels)?;
-    model.set_aggregate(relabel);
     let t = Instant::now();
     let rewards = relabel_rewards(
         &model,

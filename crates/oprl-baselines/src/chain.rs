@@ -19,7 +19,8 @@ use query_strategy::{
 };
 
 use crate::error::{Error, Result};
-use crate::seeds::{derive, parallel_map};
+use crate::seeds::derive;
+use crate::workers::parallel_map;
 
 /// One chain experiment: a chain shape, a number of instances, and the query arms compared.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

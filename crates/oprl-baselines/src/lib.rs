@@ -24,14 +24,19 @@
 #![warn(missing_docs)]
 
 pub mod cell;
+pub mod cells;
 pub mod chain;
 pub mod error;
 pub mod method;
 pub mod scale;
-pub mod seeds;
+pub mod seeds {
+    //! Seed derivation (its home is [`datasets::seed`], the lowest crate).
+    pub use datasets::seed::{derive, keyed, mix};
+}
 pub mod stats;
 pub mod sweep;
 pub mod task;
+pub mod workers;
 
 pub use cell::{
     learn_reward, run_cell, CellResult, CellSpec, CurvePoint, LearnedReward, RewardDiagnostics,
@@ -45,5 +50,7 @@ pub use error::{Error, Result};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
 pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};
-pub use sweep::{cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepSpec};
+pub use sweep::{
+    cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepLock, SweepSpec,
+};
 pub use task::{Task, TaskEnv, METAWORLD_TASKS, TABLE_1_TASKS, TABLE_3_TASKS};

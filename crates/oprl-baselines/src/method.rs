@@ -129,16 +129,21 @@ impl MethodConfig {
 
     /// Parses and validates a method from JSON text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<MethodConfig> {
-        let m: MethodConfig = serde_json::from_str(text).map_err(|e| Error::Config {
+        let mut m: MethodConfig = serde_json::from_str(text).map_err(|e| Error::Config {
             config: "method",
             field: "json",
             problem: format!("{origin}: {e}"),
         })?;
-        m.validate().map_err(|e| Error::Config {
-            config: "method",
-            field: "reward",
-            problem: format!("{origin}: {e}"),
-        })?;
+        let written = serde_json::from_str::<serde_json::Value>(text)
+            .ok()
+            .is_some_and(|v| v.pointer("/reward/queries/optimism").is_some());
+        m.share_bonus(written)
+            .and_then(|()| m.validate())
+            .map_err(|e| Error::Config {
+                config: "method",
+                field: "reward",
+                problem: format!("{origin}: {e}"),
+            })?;
         Ok(m)
     }
 
@@ -152,6 +157,35 @@ impl MethodConfig {
         m.name = format!("{}-q{new_budget}", self.name);
         m.validate()?;
         Ok(m)
+    }
+
+    /// OB is one module with one coefficient: the `k` of the optimistic relabelling
+    /// `μ + kσ` is also the bonus of the selection values, so a method writes it once, in
+    /// `relabel`. A query `optimism` left out takes it; one written (`written`, older files
+    /// and results) must equal it; `null` switches the bonus off in selection only.
+    fn share_bonus(&mut self, written: bool) -> Result<()> {
+        if let RewardSpec::Learned {
+            queries: QuerySpec::Opride(c),
+            relabel: RewardAggregate::Optimistic { k },
+            ..
+        } = &mut self.reward
+        {
+            match c.optimism {
+                Some(q) if written && q != *k => {
+                    return Err(Error::Config {
+                        config: "method",
+                        field: "queries.optimism",
+                        problem: format!(
+                            "the bonus k is written twice and differs: queries.optimism {q}, \
+                             relabel.k {k}; write it once, in relabel"
+                        ),
+                    })
+                }
+                Some(_) => c.optimism = Some(*k),
+                None => {}
+            }
+        }
+        Ok(())
     }
 
     /// Checks the combination.
@@ -266,6 +300,42 @@ mod tests {
         assert!(
             c.random_weights.is_some() && c.optimism == Some(0.1) && c.value_difference.is_some()
         );
+    }
+
+    #[test]
+    fn the_bonus_k_is_written_once_in_relabel() {
+        let with = |queries: &str, k: f32| {
+            format!(
+                r#"{{"name": "ob", "reward": {{"kind": "learned", "members": 5, "queries": {queries}, "relabel": {{"kind": "optimistic", "k": {k}}}, "budget": 10}}}}"#
+            )
+        };
+        let bonus = |m: MethodConfig| match m.reward {
+            RewardSpec::Learned {
+                queries: QuerySpec::Opride(c),
+                ..
+            } => c.optimism,
+            _ => panic!("opride queries"),
+        };
+        // Left out: the relabelling's k.
+        let m = MethodConfig::parse(&with(r#"{"kind": "opride"}"#, 0.3), "t").unwrap();
+        assert_eq!(bonus(m), Some(0.3));
+        // Written and equal (older files, result files): accepted as is.
+        let m = MethodConfig::parse(&with(r#"{"kind": "opride", "optimism": 0.3}"#, 0.3), "t");
+        assert_eq!(bonus(m.unwrap()), Some(0.3));
+        // Written and different: refused, naming both.
+        let e = MethodConfig::parse(
+            &with(r#"{"kind": "opride", "optimism": 0.1}"#, 0.3),
+            "f.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("f.json") && e.contains("queries.optimism") && e.contains("relabel.k"),
+            "{e}"
+        );
+        // Off in selection only.
+        let m = MethodConfig::parse(&with(r#"{"kind": "opride", "optimism": null}"#, 0.3), "t");
+        assert_eq!(bonus(m.unwrap()), None);
     }
 
     #[test]

@@ -8,12 +8,12 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::cell::{run_cell, CellResult, CellSpec};
+use crate::cell::{CellResult, CellSpec};
 use crate::error::{Error, Result};
 use crate::method::MethodConfig;
 use crate::scale::{Scale, SettingsOverride};
-use crate::seeds::parallel_map;
 use crate::task::Task;
+use crate::workers::parallel_map;
 
 /// Methods × tasks × seeds at one scale.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,8 +112,19 @@ pub struct SweepLock {
 }
 
 impl SweepLock {
-    /// Creates `dir` if needed and takes its lock, or fails at once with [`Error::Busy`].
+    /// Creates `dir` if needed and takes its lock exclusively (a local sweep), or fails at
+    /// once with [`Error::Busy`].
     pub fn acquire(dir: &Path) -> Result<SweepLock> {
+        Self::take(dir, false)
+    }
+
+    /// Takes the lock shared (one cell task of a job array: other tasks may hold it too, a
+    /// local sweep may not), or fails at once with [`Error::Busy`].
+    pub fn acquire_shared(dir: &Path) -> Result<SweepLock> {
+        Self::take(dir, true)
+    }
+
+    fn take(dir: &Path, shared: bool) -> Result<SweepLock> {
         let io = |source| Error::Io {
             path: dir.to_path_buf(),
             source,
@@ -129,7 +140,12 @@ impl SweepLock {
                 path: lock.clone(),
                 source,
             })?;
-        match file.try_lock() {
+        let taken = if shared {
+            file.try_lock_shared()
+        } else {
+            file.try_lock()
+        };
+        match taken {
             Ok(()) => Ok(SweepLock { _file: file }),
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy {
                 dir: dir.to_path_buf(),
@@ -150,6 +166,7 @@ pub fn run_sweep(
 ) -> Result<Vec<CellResult>> {
     let _lock = SweepLock::acquire(dir)?;
     let cells = spec.cells();
+    crate::cells::register_cells(dir, &cells)?;
     let total = cells.len();
     let mut done_before = 0;
     for c in &cells {
@@ -165,7 +182,11 @@ pub fn run_sweep(
         if let Some(r) = load_cell(dir, c)? {
             return Ok(r);
         }
-        let r = run_cell(c, Some(&cell_dir(dir, c)))?;
+        // Under the directory's exclusive lock no other process computes a cell here.
+        let r = crate::cells::compute_cell(dir, c)?.ok_or_else(|| Error::Busy {
+            dir: dir.to_path_buf(),
+            lock: dir.join(crate::cells::LOCKS_DIR),
+        })?;
         let d = done.fetch_add(1, Ordering::SeqCst) + 1;
         let n = computed.fetch_add(1, Ordering::SeqCst) + 1;
         let per = start.elapsed().as_secs_f64() / n as f64;
@@ -251,6 +272,7 @@ pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cell::run_cell;
 
     #[test]
     fn results_of_the_old_cpu_scale_and_of_other_settings_are_not_resumed() {

@@ -328,6 +328,23 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
     let dir = envs::sim::cache_dir().join("datasets");
     let path = dir.join(format!("{}-{key:016x}.hdf5", cfg.task));
     let meta = path.with_extension("json");
+    // One generator per recipe, also across processes (the array tasks of a cluster sweep on
+    // a shared cache): the others wait here, then read what it wrote.
+    std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    let lock_path = path.with_extension("lock");
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .and_then(|f| f.lock().map(|()| f))
+        .map_err(|source| Error::Io {
+            path: lock_path.clone(),
+            source,
+        })?;
     if let (Ok(ds), Ok(text)) = (
         datasets::read_d4rl_hdf5(&path),
         std::fs::read_to_string(&meta),
@@ -339,10 +356,6 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
             return Ok((ds, rate));
         }
     }
-    std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
-        path: dir.clone(),
-        source,
-    })?;
     tracing::info!(task = %cfg.task, episodes = cfg.episodes, "generating the Meta-World dataset");
     let g = envs::sim::generate_metaworld_dataset(cfg, &sim_python()?, &|_, _| {})?;
     datasets::write_d4rl_hdf5(&g.dataset, &path)?;
@@ -356,6 +369,7 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
         path: meta.clone(),
         source,
     })?;
+    drop(lock);
     Ok((g.dataset, g.success_rate))
 }
 

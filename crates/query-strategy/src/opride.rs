@@ -138,9 +138,10 @@ pub fn selection_values(
 ) -> Vec<Vec<f64>> {
     if let Some(k) = optimism {
         let stats = RewardStats::from_members(&members);
+        let bonus = pref_model::RewardAggregate::Optimistic { k };
         for r in &mut members {
-            for (v, s) in r.iter_mut().zip(&stats.std) {
-                *v += k * s;
+            for (v, &s) in r.iter_mut().zip(&stats.std) {
+                *v = bonus.combine(*v, s);
             }
         }
     }

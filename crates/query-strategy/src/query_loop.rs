@@ -149,7 +149,11 @@ where
 {
     // A resumed session continues with a fresh stream rather than replaying the first one.
     let start = labels.len() as u64;
-    let mut rng = StdRng::seed_from_u64(config.seed ^ start.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    let mut rng = StdRng::seed_from_u64(datasets::seed::keyed(
+        config.seed,
+        start,
+        datasets::seed::GOLDEN_GAMMA,
+    ));
     let mut asked: Vec<PreferencePair> = labels.records().iter().map(LabelRecord::pair).collect();
     let (strategy_name, teacher_name) = (strategy.name(), teacher.name());
     let mut summary = QueryLoopSummary {

@@ -10,7 +10,7 @@
 use anyhow::Context;
 
 use envs::MazeLayout;
-use oprl_baselines::seeds::parallel_map;
+use oprl_baselines::workers::parallel_map;
 use oprl_baselines::{
     learn_reward, run_cell, CellSpec, MethodConfig, RewardDiagnostics, Scale, SettingsOverride,
     Task,

@@ -60,7 +60,11 @@ pub(super) struct Episode {
 
 pub(super) fn episode_rng(seed: u64, i: usize) -> rand::rngs::StdRng {
     use rand::SeedableRng;
-    rand::rngs::StdRng::seed_from_u64(seed ^ (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15))
+    rand::rngs::StdRng::seed_from_u64(datasets::seed::keyed(
+        seed,
+        i as u64 + 1,
+        datasets::seed::GOLDEN_GAMMA,
+    ))
 }
 
 pub(super) fn run_noisy_episode(

@@ -3,7 +3,6 @@
 
 use std::fmt;
 
-use rand::RngCore;
 use serde::Serialize;
 
 use nn_kernels::{Adam, AdamConfig, MlpShape, MlpWorkspace, SplitMix64, StackedMlp};
@@ -48,12 +47,18 @@ pub fn advantage_weight(advantage: f32, temperature: f32, max_weight: f32) -> f3
     (temperature * advantage).exp().min(max_weight)
 }
 
+/// The salt of the actor's noise stream.
+const ACTOR_NOISE_SALT: u64 = 0x5bd1_e995_0000_0001;
+
 pub(super) const HALF_LN_2PI: f32 = 0.918_938_5;
 
 /// The seed of agent `k` of a run seeded `seed` (SplitMix64 derivation).
 pub fn agent_seed(seed: u64, k: usize) -> u64 {
-    let mut r = SplitMix64::new(seed ^ (k as u64).wrapping_mul(0xd605_bbb5_8c8a_bbd9));
-    r.next_u64()
+    datasets::seed::mix(datasets::seed::keyed(
+        seed,
+        k as u64,
+        datasets::seed::DERIVE_GAMMA,
+    ))
 }
 
 /// Reusable per-step buffers of one agent.
@@ -153,7 +158,7 @@ impl Agent {
             v,
             actor,
             log_std: vec![0.0; ad],
-            rng: SplitMix64::new(seed ^ 0x5bd1_e995_0000_0001),
+            rng: SplitMix64::new(datasets::seed::keyed(seed, 1, ACTOR_NOISE_SALT)),
             buf,
         }
     }

@@ -65,28 +65,16 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Sizes candle's own worker pool to one thread, unless `CANDLE_NUM_THREADS` says otherwise,
-/// and returns the threads it has. candle runs elementwise kernels of 64K elements or more
-/// on that pool, which it sizes once per process (from `CANDLE_NUM_THREADS`, else
-/// `RAYON_NUM_THREADS`, else the cores), whatever rayon pool the caller runs in: left at its
-/// default, a "1 thread" step would borrow the second core for them, against a PyTorch
-/// reference held to one thread. Has an effect only before candle's first such kernel.
+/// Sizes candle's elementwise pool to one thread (unless the user sized it) and returns the
+/// threads it has: a "1 thread" step must not borrow the second core for candle's kernels of
+/// 64K elements or more, against a PyTorch reference held to one thread.
 fn candle_elementwise_threads() -> usize {
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
+    oprl_baselines::workers::limit_candle_pool(1);
     candle_core::utils::barrier_pool().n_workers() + 1
 }
 
-/// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
-/// parallelism from the pool they run in), each flushing denormals as training does on its
-/// own thread.
 fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> anyhow::Result<T> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .start_handler(|_| nn_kernels::flush_denormals())
-        .build()?;
-    Ok(pool.install(f))
+    Ok(oprl_baselines::workers::on_threads(threads, f)?)
 }
 
 /// Runs a PyTorch reference script under `benches/reference/` with `PBRL_PYTHON` (default

@@ -17,6 +17,7 @@ mod chain;
 mod datagen;
 mod reporting;
 mod settings;
+mod slurm;
 mod sweep;
 
 use std::path::PathBuf;
@@ -28,6 +29,7 @@ pub use chain::{ChainArgs, FigureChoice};
 pub use datagen::{DatagenCommand, SimCommand};
 pub use reporting::ReportFormat;
 pub use settings::SettingsArgs;
+pub use slurm::{Executor, ExecutorArgs, SlurmArgs, SweepCommand};
 pub use sweep::{PaperTable, RunArgs, SweepArgs};
 
 /// pbrl: offline preference-based RL with in-dataset exploration.
@@ -82,7 +84,21 @@ pub enum Command {
         /// Worker threads, one cell each (0: one per core).
         #[arg(long, default_value_t = 0)]
         workers: usize,
+        /// Local, or a Slurm job array.
+        #[command(flatten)]
+        executor: ExecutorArgs,
     },
+    /// One cell of a sweep directory's list (`cells.json`), as one Slurm array task runs
+    /// it: atomic, skipped when finished or being computed elsewhere.
+    Cell {
+        /// The results directory.
+        dir: PathBuf,
+        /// The cell's index in its `cells.json`.
+        index: usize,
+    },
+    /// A results directory's cells: status, resubmission to Slurm.
+    #[command(subcommand)]
+    Sweep(SweepCommand),
     /// One cell: dataset → queries → reward → IQL → evaluation, into a run directory.
     Run(RunArgs),
     /// Generates a dataset: Meta-World (scripted expert + noise, through the bridge) or the
@@ -173,7 +189,17 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             settings,
             seeds,
             workers,
-        } => sweep::table(*table, out.as_deref(), *scale, settings, *seeds, *workers),
+            executor,
+        } => sweep::table(
+            *table,
+            out.as_deref(),
+            *scale,
+            settings,
+            (*seeds, *workers),
+            executor,
+        ),
+        Command::Cell { dir, index } => slurm::cell(dir, *index),
+        Command::Sweep(cmd) => slurm::sweep_command(cmd),
         Command::Run(args) => sweep::run_one(args),
         Command::Datagen(cmd) => datagen::datagen(cmd),
         Command::Sim(SimCommand::Setup { python }) => {

@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::Args;
 
 use super::settings::SettingsArgs;
+use super::slurm::{Executor, ExecutorArgs};
 use crate::report;
 
 /// Flags of the sweeps (`pbrl demo`, `ablate`, `queries`).
@@ -34,6 +35,9 @@ pub struct SweepArgs {
     /// Worker threads, one cell each (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub workers: usize,
+    /// Local, or a Slurm job array.
+    #[command(flatten)]
+    pub executor: ExecutorArgs,
 }
 
 /// Flags of `pbrl run`.
@@ -79,8 +83,8 @@ pub(super) fn table(
     out: Option<&std::path::Path>,
     scale: oprl_baselines::Scale,
     settings: &SettingsArgs,
-    seeds: u64,
-    workers: usize,
+    (seeds, workers): (u64, usize),
+    executor: &ExecutorArgs,
 ) -> anyhow::Result<()> {
     let (number, tasks): (u8, &[&str]) = match table {
         // Table 1 is the first ten rows of Table 3, in the paper's order.
@@ -103,6 +107,7 @@ pub(super) fn table(
         tasks: tasks.iter().map(|t| t.to_string()).collect(),
         methods: Vec::new(),
         workers,
+        executor: executor.clone(),
     };
     sweep(
         "table",
@@ -110,16 +115,6 @@ pub(super) fn table(
         resolve_methods(&["oprl", "pt", "pt-pds", "opride", "true-reward"])?,
         None,
     )
-}
-
-fn one_thread_per_worker(workers: usize) {
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let workers = if workers == 0 { cores } else { workers };
-    if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // One single-threaded learner per core beats two threads per learner here; candle
-        // reads this before its first parallel kernel.
-        std::env::set_var("RAYON_NUM_THREADS", "1");
-    }
 }
 
 pub(super) fn resolve_methods(names: &[&str]) -> anyhow::Result<Vec<oprl_baselines::MethodConfig>> {
@@ -191,7 +186,11 @@ pub(super) fn sweep(
         scale,
         overrides,
     };
-    one_thread_per_worker(args.workers);
+    if args.executor.executor == Executor::Slurm {
+        // Each task generates or reads the cached data itself (under the cache's lock).
+        return super::slurm::submit_sweep(command, &out, &spec.cells(), &args.executor.slurm);
+    }
+    oprl_baselines::workers::one_thread_per_worker(args.workers);
     // Simulated tasks' data first, once each, every core generating (cells share it).
     for task in spec.tasks.iter().filter(|t| t.needs_simulator()) {
         let t = Instant::now();

@@ -1,17 +1,47 @@
-//! Deterministic seed derivation, so that every sub-run of an experiment has its own stream
-//! and results do not depend on thread scheduling.
+//! The one thread policy: how many threads the kernels of a worker get, whatever runs them.
+//!
+//! Work items (sweep cells, chain instances) run on [`parallel_map`]'s workers; with several
+//! workers each is one single-threaded learner on its own core, which beats two threads per
+//! learner on this hardware. Our kernels take their parallelism from the rayon pool they run
+//! in, so a worker's pool is all they need; candle sizes its elementwise pool once per process
+//! from the environment, so [`limit_candle_pool`] sets that before candle's first kernel.
+//! Seeds never depend on threads: results are the same for any worker count.
 
-/// SplitMix64 finaliser: a well-mixed 64-bit function of its input.
-pub fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+/// The environment variable candle sizes its elementwise pool from (before `RAYON_NUM_THREADS`).
+pub const CANDLE_THREADS_ENV: &str = "CANDLE_NUM_THREADS";
+
+/// Sizes candle's per-process elementwise pool to `threads` unless the user set
+/// `CANDLE_NUM_THREADS` or `RAYON_NUM_THREADS` (their choice stands). Takes effect only before
+/// candle's first pooled kernel, so callers run it at start-up.
+pub fn limit_candle_pool(threads: usize) {
+    let user_set = std::env::var_os(CANDLE_THREADS_ENV).is_some()
+        || std::env::var_os("RAYON_NUM_THREADS").is_some();
+    if !user_set {
+        std::env::set_var(CANDLE_THREADS_ENV, threads.max(1).to_string());
+    }
 }
 
-/// The seed of sub-run `index` of a run seeded `seed`.
-pub fn derive(seed: u64, index: u64) -> u64 {
-    mix(mix(seed) ^ index.wrapping_mul(0xd605_bbb5_8c8a_bbd9))
+/// The policy for `workers` concurrent learners (0: one per core): with more than one, every
+/// pool sized from the environment (rayon's global pool, candle's matmul threads and its
+/// elementwise pool) gets one thread, unless the user set `RAYON_NUM_THREADS`. Run it before
+/// the first kernel.
+pub fn one_thread_per_worker(workers: usize) {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let workers = if workers == 0 { cores } else { workers };
+    if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
+/// Runs `f` on a rayon pool of `threads` threads (candle's kernels and ours take their
+/// parallelism from the pool they run in), each flushing denormals as training does.
+pub fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> crate::Result<T> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .start_handler(|_| nn_kernels::flush_denormals())
+        .build()
+        .map_err(|e| crate::Error::Worker(format!("thread pool of {threads}: {e}")))?;
+    Ok(pool.install(f))
 }
 
 /// Runs `f(i)` for `i in 0..n` on up to `threads` worker threads (0: one per core) and
