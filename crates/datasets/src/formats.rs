@@ -144,6 +144,39 @@ fn assemble_d4rl(
         .map_err(|e| fail(path, e.to_string()))
 }
 
+/// The most bytes deflate can expand one byte into (its format's bound is about 1032:1).
+const MAX_EXPANSION: u64 = 1032;
+
+/// Refuses a dataset whose declared shape holds more bytes than its file could decompress
+/// to, before anything that size is allocated: a corrupt or hostile header (a dimension of
+/// 2⁴⁰, say) would otherwise ask for petabytes and abort the process.
+fn check_declared_size(path: &Path, key: &str, shape: &[usize], dtype: &DType) -> Result<()> {
+    let width: u64 = match dtype {
+        DType::U8 | DType::I8 | DType::Enum(_) => 1,
+        DType::I16 | DType::U16 => 2,
+        DType::F32 | DType::I32 | DType::U32 => 4,
+        _ => 8,
+    };
+    let file_len = std::fs::metadata(path).map_or(u64::MAX, |m| m.len());
+    let limit = file_len
+        .saturating_mul(MAX_EXPANSION)
+        .saturating_add(1 << 20);
+    let declared = shape
+        .iter()
+        .try_fold(width, |acc, &d| acc.checked_mul(d as u64));
+    match declared {
+        Some(bytes) if bytes <= limit => Ok(()),
+        _ => Err(fail(
+            path,
+            format!(
+                "key `{key}`: shape {shape:?} declares {} bytes, more than a {file_len}-byte \
+                 file can hold even compressed (at most {limit}); the file is corrupt",
+                declared.map_or("over 2^64".to_string(), |b| b.to_string())
+            ),
+        )),
+    }
+}
+
 fn h5_array(path: &Path, file: &File, key: &str) -> Result<Option<Array>> {
     let ds = match file.dataset(key) {
         Ok(d) => d,
@@ -156,7 +189,9 @@ fn h5_array(path: &Path, file: &File, key: &str) -> Result<Option<Array>> {
         .into_iter()
         .map(|d| d as usize)
         .collect();
-    let values: Vec<f32> = match ds.dtype().map_err(err)? {
+    let dtype = ds.dtype().map_err(err)?;
+    check_declared_size(path, key, &shape, &dtype)?;
+    let values: Vec<f32> = match dtype {
         DType::F32 => ds.read_f32().map_err(err)?,
         DType::F64 => ds
             .read_f64()

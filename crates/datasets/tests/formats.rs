@@ -322,3 +322,16 @@ fn malformed_files_give_errors_naming_file_and_key() {
         .to_string()
         .contains("nope.hdf5"));
 }
+
+#[test]
+fn a_header_declaring_petabytes_is_refused_before_allocating() {
+    // Found by pbrl-fuzz: a mutated D4RL file whose dataset shape asks for 6.7 PB aborted the
+    // process in the HDF5 library's fill buffer.
+    let e = read_d4rl_hdf5(fixture("fuzz_huge_shape.hdf5"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("fuzz_huge_shape.hdf5") && e.contains("declares") && e.contains("corrupt"),
+        "{e}"
+    );
+}

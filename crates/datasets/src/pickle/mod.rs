@@ -202,6 +202,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_memo_index_is_a_key_not_a_size() {
+        // Found by pbrl-fuzz: `LONG_BINPUT 0xffffffff` resized a memo vector to four billion
+        // slots (a 54 GB allocation, then an abort). Python's memo is a dict.
+        let bytes: &[u8] = &[
+            0x80, 0x02, b'K', 0x07, b'r', 0xff, 0xff, 0xff, 0xff, b'j', 0xff, 0xff, 0xff, 0xff,
+            0x86, b'.',
+        ];
+        assert_eq!(
+            parse_pickle(bytes).unwrap(),
+            PyValue::Tuple(vec![PyValue::Int(7), PyValue::Int(7)])
+        );
+    }
+
+    #[test]
     fn decodes_a_hand_written_protocol_2_pickle() {
         // pickle.dumps([1, -2, 300, 70000, 1.5, "ab", (True, None)], protocol=2)
         let bytes: &[u8] = &[

@@ -78,7 +78,9 @@ fn utf8(b: &[u8]) -> std::result::Result<String, String> {
 pub fn parse_pickle(bytes: &[u8]) -> std::result::Result<PyValue, String> {
     let mut r = Reader { b: bytes, pos: 0 };
     let mut stack: Vec<Item> = Vec::new();
-    let mut memo: Vec<Option<PyValue>> = Vec::new();
+    // A map, as Python's own memo: an index is a key, not a size (`LONG_BINPUT 2³²−1` must
+    // not allocate four billion slots).
+    let mut memo: std::collections::HashMap<usize, PyValue> = std::collections::HashMap::new();
     let pop = |stack: &mut Vec<Item>| -> std::result::Result<PyValue, String> {
         match stack.pop() {
             Some(Item::Value(v)) => Ok(v),
@@ -98,11 +100,8 @@ pub fn parse_pickle(bytes: &[u8]) -> std::result::Result<PyValue, String> {
         out.reverse();
         Ok(out)
     };
-    let put = |memo: &mut Vec<Option<PyValue>>, i: usize, v: PyValue| {
-        if memo.len() <= i {
-            memo.resize(i + 1, None);
-        }
-        memo[i] = Some(v);
+    let put = |memo: &mut std::collections::HashMap<usize, PyValue>, i: usize, v: PyValue| {
+        memo.insert(i, v);
     };
     loop {
         let at = r.pos;
@@ -252,9 +251,8 @@ pub fn parse_pickle(bytes: &[u8]) -> std::result::Result<PyValue, String> {
             b'h' | b'j' => {
                 let i = if op == b'h' { r.u8()? as usize } else { r.u32()? };
                 let v = memo
-                    .get(i)
+                    .get(&i)
                     .cloned()
-                    .flatten()
                     .ok_or_else(|| format!("GET of unknown memo entry {i}"))?;
                 stack.push(Item::Value(v));
             }
