@@ -63,7 +63,7 @@ impl LabelJournal {
                 }
                 let text = String::from_utf8_lossy(&raw);
                 if line_no == 0 {
-                    let h: Header = serde_json::from_str(&text).map_err(|e| Error::Parse {
+                    let h: Header = crate::json::from_str(&text).map_err(|e| Error::Parse {
                         path: path.clone(),
                         message: format!("journal header: {e}"),
                     })?;
@@ -89,10 +89,10 @@ impl LabelJournal {
                     }
                 } else {
                     let record: LabelRecord =
-                        serde_json::from_str(&text).map_err(|e| Error::InvalidEntry {
+                        crate::json::from_str(&text).map_err(|problem| Error::InvalidEntry {
                             source_name: name.clone(),
                             entry: line_no - 1,
-                            problem: e.to_string(),
+                            problem,
                         })?;
                     labels.push(record).map_err(|e| match e {
                         Error::InvalidEntry { problem, .. } => Error::InvalidEntry {

@@ -42,6 +42,7 @@ pub mod error;
 pub mod formats;
 pub mod interop;
 pub mod journal;
+pub mod json;
 pub mod pickle;
 pub mod preference;
 pub mod seed;

@@ -215,7 +215,7 @@ impl PreferenceSet {
                 });
             }
         }
-        let file: FileIn = serde_json::from_value(value).map_err(|e| parse(e.to_string()))?;
+        let file: FileIn = crate::json::from_value(value).map_err(parse)?;
         if file.version != PREFERENCE_SET_VERSION {
             return Err(Error::Version {
                 path: source_name.to_path_buf(),
@@ -237,7 +237,7 @@ impl PreferenceSet {
                 entry,
                 problem,
             };
-            let record: LabelRecord = serde_json::from_value(v).map_err(|e| fail(e.to_string()))?;
+            let record: LabelRecord = crate::json::from_value(v).map_err(fail)?;
             record.check().map_err(fail)?;
             records.push(record);
         }
@@ -346,6 +346,20 @@ mod tests {
             e.contains("unknown.json")
                 && e.contains("entry 0")
                 && e.contains("unknown field `colour`"),
+            "{e}"
+        );
+
+        // A wrong type names the field inside the entry.
+        let p = write(
+            &dir,
+            "type.json",
+            &good.replacen("\"round\": 0", "\"round\": \"zero\"", 1),
+        );
+        let e = PreferenceSet::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("type.json")
+                && e.contains("entry 0")
+                && e.contains("at round: invalid type"),
             "{e}"
         );
 

@@ -45,7 +45,7 @@ pub fn read_cells(dir: &Path) -> Result<Vec<CellSpec>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(source) => return Err(Error::Io { path, source }),
     };
-    let list: CellList = serde_json::from_str(&text).map_err(|e| Error::Config {
+    let list: CellList = datasets::json::from_str(&text).map_err(|e| Error::Config {
         config: "sweep",
         field: CELLS_FILE,
         problem: format!(

@@ -129,7 +129,7 @@ impl MethodConfig {
 
     /// Parses and validates a method from JSON text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<MethodConfig> {
-        let mut m: MethodConfig = serde_json::from_str(text).map_err(|e| Error::Config {
+        let mut m: MethodConfig = datasets::json::from_str(text).map_err(|e| Error::Config {
             config: "method",
             field: "json",
             problem: format!("{origin}: {e}"),
@@ -299,6 +299,20 @@ mod tests {
         assert_eq!(members, 5);
         assert!(
             c.random_weights.is_some() && c.optimism == Some(0.1) && c.value_difference.is_some()
+        );
+    }
+
+    #[test]
+    fn a_wrong_json_type_names_its_field() {
+        let e = MethodConfig::parse(
+            r#"{"name": 5, "reward": {"kind": "true_reward"}}"#,
+            "m.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("m.json") && e.contains("at name: invalid type"),
+            "{e}"
         );
     }
 

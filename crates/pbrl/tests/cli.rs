@@ -308,3 +308,23 @@ fn help_texts_match_their_snapshots() {
     let o = pbrl(&["--help"]);
     insta::assert_snapshot!("top_help", String::from_utf8(o.stdout).unwrap());
 }
+
+#[test]
+fn an_os_error_is_reported_once() {
+    let o = pbrl(&[
+        "datagen",
+        "maze",
+        "--layout",
+        "umaze",
+        "--episodes",
+        "2",
+        "--out",
+        "/proc/pbrl-cannot-write-here.hdf5",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("/proc/pbrl-cannot-write-here.hdf5") && err.matches("os error").count() == 1,
+        "{err}"
+    );
+}

@@ -90,8 +90,8 @@ impl ChainArgs {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("reading chain config {}", path.display()))?;
-                serde_json::from_str(&text)
-                    .with_context(|| format!("parsing chain config {}", path.display()))?
+                datasets::json::from_str(&text)
+                    .map_err(|e| anyhow::anyhow!("parsing chain config {}: {e}", path.display()))?
             }
             None => ChainExperimentConfig::default(),
         };

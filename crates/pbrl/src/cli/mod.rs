@@ -132,6 +132,23 @@ pub enum Command {
     Bench(BenchCommand),
 }
 
+/// The message of `e` and its causes, `: `-joined, each cause once: errors that print their
+/// source in their own message (`<path>: <os error>`) are not followed by it again.
+pub fn error_message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.ends_with(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
 /// Whether `e` is a write to a pipe whose reader has gone (as `head` closes it): not a
 /// failure of the command, which ends quietly.
 pub fn is_closed_pipe(e: &anyhow::Error) -> bool {

@@ -64,8 +64,8 @@ impl SettingsArgs {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("reading settings {}", path.display()))?;
-                serde_json::from_str(&text)
-                    .with_context(|| format!("parsing settings {}", path.display()))?
+                datasets::json::from_str(&text)
+                    .map_err(|e| anyhow::anyhow!("parsing settings {}: {e}", path.display()))?
             }
             None => Default::default(),
         };
