@@ -335,3 +335,55 @@ fn a_header_declaring_petabytes_is_refused_before_allocating() {
         "{e}"
     );
 }
+
+#[test]
+fn a_dataset_minari_itself_wrote_reads_back_with_the_same_values() {
+    // Minari's DataCollector (in CI's simulator venv, with tests/python/requirements.txt).
+    let Some(python) = std::env::var_os("PBRL_SIM_PYTHON") else {
+        eprintln!("skipped: PBRL_SIM_PYTHON is not set");
+        return;
+    };
+    let has_minari = std::process::Command::new(&python)
+        .args(["-c", "import minari, jax"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_minari {
+        assert!(
+            std::env::var_os("PBRL_REQUIRE_SIM").is_none(),
+            "PBRL_REQUIRE_SIM is set but {python:?} has no minari[create] (crates/datasets/tests/python/requirements.txt)"
+        );
+        eprintln!("skipped: no minari in {python:?}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/minari_collect.py");
+    let o = std::process::Command::new(&python)
+        .arg(&script)
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    let ds = read_minari_hdf5(want["path"].as_str().unwrap()).unwrap();
+    assert_eq!(ds.len() as u64, want["rows"].as_u64().unwrap());
+    assert_eq!(ds.obs_dim() as u64, want["obs_dim"].as_u64().unwrap());
+    let c = ds.columns();
+    let obs_sum: f64 = c.observations.iter().map(|&v| f64::from(v)).sum();
+    let want_sum = want["obs_sum"].as_f64().unwrap();
+    assert!(
+        (obs_sum - want_sum).abs() < 1e-3 * want_sum.abs().max(1.0),
+        "{obs_sum} vs {want_sum}"
+    );
+    let rewards: f64 = c
+        .rewards
+        .as_ref()
+        .unwrap()
+        .iter()
+        .map(|&v| f64::from(v))
+        .sum();
+    assert!((rewards - want["reward_sum"].as_f64().unwrap()).abs() < 1e-6);
+    let timeouts = c.timeouts.iter().filter(|&&t| t).count() as u64;
+    assert_eq!(timeouts, want["truncations"].as_u64().unwrap());
+    assert_eq!(ds.num_episodes(), 3);
+}

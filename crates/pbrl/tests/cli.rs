@@ -328,3 +328,65 @@ fn an_os_error_is_reported_once() {
         "{err}"
     );
 }
+
+#[test]
+fn a_second_sweep_on_a_busy_directory_is_refused_and_loses_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("sweep");
+    let args = [
+        "ablate",
+        "--scale",
+        "tiny",
+        "--tasks",
+        "maze-umaze",
+        "--seeds",
+        "6",
+        "--methods",
+        "pt,true-reward",
+        "--workers",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let first = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The cell list is written once the first sweep holds the directory.
+    let start = std::time::Instant::now();
+    while !out.join("cells.json").exists() {
+        assert!(
+            start.elapsed().as_secs() < 60,
+            "the first sweep never started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let second = pbrl(&args);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        !second.status.success() && err.contains("another sweep"),
+        "{err}"
+    );
+    let first = first.wait_with_output().unwrap();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    // Afterwards the same sweep finds every cell done and prints the same scores.
+    let again = pbrl(&args);
+    assert!(again.status.success());
+    let scores = |t: &str| -> Vec<String> {
+        t.lines()
+            .filter(|l| l.starts_with("| pt |") || l.starts_with("| true-reward |"))
+            .take(2)
+            .map(|l| l.rsplit_once(" | ").map_or(l, |(a, _)| a).to_string())
+            .collect()
+    };
+    let again_table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert_eq!(scores(&table), scores(&again_table));
+    assert_eq!(std::fs::read_dir(out.join("cells")).unwrap().count(), 12);
+}
