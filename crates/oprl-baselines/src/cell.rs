@@ -54,7 +54,12 @@ impl CellSpec {
 
     /// A file-name-safe id, `<method>__<task>__s<seed>`.
     pub fn id(&self) -> String {
-        format!("{}__{}__s{}", self.method.name, self.task.name(), self.seed)
+        format!(
+            "{}__{}__s{}",
+            self.method.label(),
+            self.task.name(),
+            self.seed
+        )
     }
 }
 

@@ -80,6 +80,9 @@ const BUILT_IN: [(&str, &str); 10] = [
     ("true-reward", include_str!("../methods/true-reward.json")),
 ];
 
+/// The paper's query budget: 10 preference labels.
+pub const PAPER_BUDGET: usize = 10;
+
 /// The most ensemble members a method may ask for.
 pub const MAX_MEMBERS: usize = 64;
 /// The most queries a method may ask.
@@ -147,16 +150,47 @@ impl MethodConfig {
         Ok(m)
     }
 
-    /// This method with another query budget, named `<name>-q<budget>` (Fig. 4's sweep).
+    /// This method with another query budget (Fig. 4's sweep). The name stays; the budget is
+    /// a field, and [`MethodConfig::label`] shows it where it is not the paper's.
     pub fn with_budget(&self, new_budget: usize) -> Result<MethodConfig> {
         let mut m = self.clone();
         match &mut m.reward {
             RewardSpec::TrueReward => return Ok(m),
             RewardSpec::Learned { budget, .. } => *budget = new_budget,
         }
-        m.name = format!("{}-q{new_budget}", self.name);
         m.validate()?;
         Ok(m)
+    }
+
+    /// The query budget (`None` for IQL on the true reward).
+    pub fn budget(&self) -> Option<usize> {
+        match self.reward {
+            RewardSpec::Learned { budget, .. } => Some(budget),
+            RewardSpec::TrueReward => None,
+        }
+    }
+
+    /// The method's name without the `-q<budget>` that versions before the budget was a field
+    /// wrote into it (kept result files still carry such names).
+    pub fn base_name(&self) -> &str {
+        match self.budget() {
+            Some(b) => self
+                .name
+                .strip_suffix(&format!("-q{b}"))
+                .unwrap_or(&self.name),
+            None => &self.name,
+        }
+    }
+
+    /// What tables and cell directories call this method: its name, with `-q<budget>` when
+    /// the budget is not the paper's [`PAPER_BUDGET`] (and as written in older names).
+    pub fn label(&self) -> String {
+        match self.budget() {
+            Some(b) if b != PAPER_BUDGET && self.base_name() == self.name => {
+                format!("{}-q{b}", self.name)
+            }
+            _ => self.name.clone(),
+        }
     }
 
     /// OB is one module with one coefficient: the `k` of the optimistic relabelling
@@ -299,6 +333,33 @@ mod tests {
         assert_eq!(members, 5);
         assert!(
             c.random_weights.is_some() && c.optimism == Some(0.1) && c.value_difference.is_some()
+        );
+    }
+
+    #[test]
+    fn the_budget_is_a_field_and_labels_show_it_off_the_papers_ten() {
+        let opride = MethodConfig::resolve("opride").unwrap();
+        let five = opride.with_budget(5).unwrap();
+        assert_eq!((five.name.as_str(), five.budget()), ("opride", Some(5)));
+        assert_eq!(five.label(), "opride-q5");
+        assert_eq!(opride.with_budget(10).unwrap().label(), "opride");
+        // Names of older result files carry the budget; they keep their label.
+        let mut legacy = five.clone();
+        legacy.name = "opride-q5".into();
+        assert_eq!(
+            (legacy.base_name(), legacy.label().as_str()),
+            ("opride", "opride-q5")
+        );
+        legacy.name = "opride-q10".into();
+        legacy.reward = opride.with_budget(10).unwrap().reward;
+        assert_eq!(
+            (legacy.base_name(), legacy.label().as_str()),
+            ("opride", "opride-q10")
+        );
+        let truth = MethodConfig::resolve("true-reward").unwrap();
+        assert_eq!(
+            (truth.budget(), truth.label().as_str()),
+            (None, "true-reward")
         );
     }
 

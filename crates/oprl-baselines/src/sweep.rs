@@ -243,7 +243,7 @@ pub struct ScoreSummary {
 pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
     let mut keys: Vec<(String, String)> = Vec::new();
     for r in results {
-        let k = (r.spec.method.name.clone(), r.spec.task.name());
+        let k = (r.spec.method.label(), r.spec.task.name());
         if !keys.contains(&k) {
             keys.push(k);
         }
@@ -252,7 +252,7 @@ pub fn summarize(results: &[CellResult]) -> Vec<ScoreSummary> {
         .map(|(method, task)| {
             let xs: Vec<&CellResult> = results
                 .iter()
-                .filter(|r| r.spec.method.name == method && r.spec.task.name() == task)
+                .filter(|r| r.spec.method.label() == method && r.spec.task.name() == task)
                 .collect();
             let n = xs.len() as f64;
             let scores: Vec<f64> = xs.iter().map(|r| r.score).collect();

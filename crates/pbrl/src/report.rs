@@ -313,7 +313,7 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
     for m in &methods {
         let runs: Vec<&oprl_baselines::CellResult> = results
             .iter()
-            .filter(|r| &r.spec.method.name == m)
+            .filter(|r| &r.spec.method.label() == m)
             .collect();
         let groups: Vec<Vec<f64>> = tasks
             .iter()
@@ -381,7 +381,7 @@ pub fn selection_table(results: &[oprl_baselines::CellResult]) -> Option<String>
     for m in &methods {
         let d: Vec<&query_strategy::SelectionDiagnostics> = results
             .iter()
-            .filter(|r| &r.spec.method.name == m)
+            .filter(|r| &r.spec.method.label() == m)
             .filter_map(|r| r.selection.as_ref())
             .collect();
         if d.is_empty() {
@@ -447,22 +447,6 @@ pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     out
 }
 
-/// The query budget of a learned-reward cell (`None` for IQL on the true reward).
-fn budget(r: &oprl_baselines::CellResult) -> Option<usize> {
-    match &r.spec.method.reward {
-        oprl_baselines::RewardSpec::Learned { budget, .. } => Some(*budget),
-        oprl_baselines::RewardSpec::TrueReward => None,
-    }
-}
-
-/// `<name>-q<budget>` (the names `pbrl queries` gives) → `<name>`.
-fn base_name(name: &str) -> &str {
-    match name.rsplit_once("-q") {
-        Some((base, q)) if !q.is_empty() && q.bytes().all(|b| b.is_ascii_digit()) => base,
-        _ => name,
-    }
-}
-
 /// The scale the results ran at, for table headers: its name, the settings overrides when
 /// there are any, and every distinct one (in first-seen order) when the cells differ.
 pub fn scale_label(results: &[oprl_baselines::CellResult]) -> String {
@@ -502,9 +486,11 @@ type ByBudget = Vec<(String, Vec<(String, Vec<(usize, Vec<f64>)>)>)>;
 fn scores_by_budget(results: &[oprl_baselines::CellResult]) -> ByBudget {
     let mut out: ByBudget = Vec::new();
     for r in results {
-        let Some(q) = budget(r) else { continue };
+        let Some(q) = r.spec.method.budget() else {
+            continue;
+        };
         let task = r.spec.task.name();
-        let method = base_name(&r.spec.method.name).to_string();
+        let method = r.spec.method.base_name().to_string();
         let methods = slot(&mut out, task);
         let budgets = slot(methods, method);
         match budgets.iter_mut().find(|(b, _)| *b == q) {
@@ -612,7 +598,7 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
     let mut tasks: CellsByTask<'_> = Vec::new();
     for r in results.iter().filter(|r| r.curve.len() > 1) {
         let task = r.spec.task.name();
-        slot(slot(&mut tasks, task), r.spec.method.name.clone()).push(r);
+        slot(slot(&mut tasks, task), r.spec.method.label()).push(r);
     }
     if tasks.is_empty() {
         return None;

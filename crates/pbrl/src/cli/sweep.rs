@@ -177,7 +177,7 @@ pub(super) fn sweep(
             .iter()
             .flat_map(|m| budgets.iter().map(move |&b| m.with_budget(b)))
             .collect::<Result<Vec<_>, _>>()?;
-        methods.dedup_by(|a, b| a.name == b.name);
+        methods.dedup_by(|a, b| a.label() == b.label());
     }
     let spec = oprl_baselines::SweepSpec {
         methods,
