@@ -12,29 +12,24 @@ pub fn from_str<T: DeserializeOwned>(text: &str) -> std::result::Result<T, Strin
             .end()
             .map(|()| v)
             .map_err(|e| format!("after the value: {e}")),
-        Err(e) => {
-            let path = e.path().to_string();
-            let inner = e.into_inner();
-            if path.is_empty() || path == "." {
-                Err(inner.to_string())
-            } else {
-                Err(format!("at {path}: {inner}"))
-            }
-        }
+        Err(e) => Err(describe(e)),
+    }
+}
+
+/// `at <field path>: <serde's message>` (just the message at the top level).
+fn describe(e: serde_path_to_error::Error<serde_json::Error>) -> String {
+    let path = e.path().to_string();
+    let inner = e.into_inner();
+    if path.is_empty() || path == "." {
+        inner.to_string()
+    } else {
+        format!("at {path}: {inner}")
     }
 }
 
 /// Converts an already-parsed `value` to `T`, naming the offending field as [`from_str`].
 pub fn from_value<T: DeserializeOwned>(value: serde_json::Value) -> std::result::Result<T, String> {
-    serde_path_to_error::deserialize(value).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        if path.is_empty() || path == "." {
-            inner.to_string()
-        } else {
-            format!("at {path}: {inner}")
-        }
-    })
+    serde_path_to_error::deserialize(value).map_err(describe)
 }
 
 #[cfg(test)]
