@@ -150,7 +150,13 @@ const MAX_EXPANSION: u64 = 1032;
 /// Refuses a dataset whose declared shape holds more bytes than its file could decompress
 /// to, before anything that size is allocated: a corrupt or hostile header (a dimension of
 /// 2⁴⁰, say) would otherwise ask for petabytes and abort the process.
-fn check_declared_size(path: &Path, key: &str, shape: &[usize], dtype: &DType) -> Result<()> {
+fn check_declared_size(
+    path: &Path,
+    key: &str,
+    ds: &hdf5_pure::Dataset,
+    shape: &[usize],
+    dtype: &DType,
+) -> Result<()> {
     let width: u64 = match dtype {
         DType::U8 | DType::I8 | DType::Enum(_) => 1,
         DType::I16 | DType::U16 => 2,
@@ -164,6 +170,40 @@ fn check_declared_size(path: &Path, key: &str, shape: &[usize], dtype: &DType) -
     let declared = shape
         .iter()
         .try_fold(width, |acc, &d| acc.checked_mul(d as u64));
+    let fits = |bytes: Option<u64>| bytes.is_some_and(|b| b <= limit);
+    if fits(declared) {
+        // A chunk's stored size is read before its bytes: one claiming more than the file
+        // holds would otherwise be allocated first (gigabytes, and seconds of zeroing).
+        if let Ok(chunks) = ds.chunks() {
+            if let Some(c) = chunks.iter().find(|c| {
+                c.address
+                    .checked_add(c.storage_size)
+                    .is_none_or(|end| end > file_len)
+            }) {
+                return Err(fail(
+                    path,
+                    format!(
+                        "key `{key}`: a chunk at byte {} claims {} stored bytes, past the \
+                         file's end at {file_len}; the file is corrupt or truncated",
+                        c.address, c.storage_size
+                    ),
+                ));
+            }
+        }
+        if let Ok(Some(chunk)) = ds.chunk_shape() {
+            let chunk_bytes = chunk.iter().try_fold(width, |acc, &d| acc.checked_mul(d));
+            if !fits(chunk_bytes) {
+                return Err(fail(
+                    path,
+                    format!(
+                        "key `{key}`: chunk shape {chunk:?} declares more bytes than the \
+                         {file_len}-byte file can hold (at most {limit}); the file is corrupt"
+                    ),
+                ));
+            }
+        }
+        return Ok(());
+    }
     match declared {
         Some(bytes) if bytes <= limit => Ok(()),
         _ => Err(fail(
@@ -190,7 +230,7 @@ fn h5_array(path: &Path, file: &File, key: &str) -> Result<Option<Array>> {
         .map(|d| d as usize)
         .collect();
     let dtype = ds.dtype().map_err(err)?;
-    check_declared_size(path, key, &shape, &dtype)?;
+    check_declared_size(path, key, &ds, &shape, &dtype)?;
     let values: Vec<f32> = match dtype {
         DType::F32 => ds.read_f32().map_err(err)?,
         DType::F64 => ds

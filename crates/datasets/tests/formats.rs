@@ -387,3 +387,16 @@ fn a_dataset_minari_itself_wrote_reads_back_with_the_same_values() {
     assert_eq!(timeouts, want["truncations"].as_u64().unwrap());
     assert_eq!(ds.num_episodes(), 3);
 }
+
+#[test]
+fn a_chunk_claiming_bytes_past_the_end_is_refused_before_reading() {
+    // Found by pbrl-fuzz: a mutated chunk index made the HDF5 library allocate and zero a
+    // 4 GiB buffer (13-18 s) before finding the file too short.
+    let e = read_d4rl_hdf5(fixture("fuzz_chunk_past_eof.hdf5"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("fuzz_chunk_past_eof.hdf5") && e.contains("past the file's end"),
+        "{e}"
+    );
+}

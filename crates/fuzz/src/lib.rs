@@ -30,8 +30,9 @@ pub const HANG_SECONDS: f64 = 2.0;
 pub const ABORT_SECONDS: u64 = 30;
 /// The largest single allocation an input may cause (inputs are at most a few hundred KB).
 pub const ALLOCATION_BOUND: usize = 256 << 20;
-/// A request above this is refused outright, so a runaway size cannot take the machine down.
-const REFUSE_ABOVE: usize = 4 << 30;
+/// A request above this is refused outright (the process aborts, leaving its input), so a
+/// runaway size cannot take the machine down.
+const REFUSE_ABOVE: usize = 1 << 30;
 
 static LARGEST: AtomicUsize = AtomicUsize::new(0);
 
@@ -516,6 +517,33 @@ pub fn fuzz(
     std::panic::set_hook(quiet);
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// One reader run on one file.
+#[derive(Debug, Clone)]
+pub struct Replay {
+    /// `accepted`, `refused: <message>` or `panicked`.
+    pub outcome: String,
+    /// Wall time.
+    pub seconds: f64,
+    /// The largest single allocation, in bytes.
+    pub largest_allocation: usize,
+}
+
+/// Runs `target`'s reader once on `file` (a kept finding, to debug it).
+pub fn replay(target: &Target, file: &Path) -> Replay {
+    LARGEST.store(0, Ordering::Relaxed);
+    let t = Instant::now();
+    let outcome = match std::panic::catch_unwind(|| (target.run)(file)) {
+        Ok(Ok(())) => "accepted".to_string(),
+        Ok(Err(e)) => format!("refused: {e}"),
+        Err(_) => "panicked".to_string(),
+    };
+    Replay {
+        outcome,
+        seconds: t.elapsed().as_secs_f64(),
+        largest_allocation: LARGEST.load(Ordering::Relaxed),
+    }
 }
 
 #[cfg(test)]

@@ -28,6 +28,10 @@ struct Args {
     /// The mutator's seed (a run is reproducible from it).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Runs the (one) `--target` reader once on this file and says what happened: a kept
+    /// finding replayed.
+    #[arg(long)]
+    replay: Option<PathBuf>,
     /// Where findings and the current input go.
     #[arg(long, default_value = "target/fuzz")]
     out: PathBuf,
@@ -42,6 +46,25 @@ fn main() -> anyhow::Result<()> {
             "unknown --target `{t}`; expected one of {}",
             all.iter().map(|a| a.name).collect::<Vec<_>>().join(", ")
         );
+    }
+    if let Some(file) = &args.replay {
+        anyhow::ensure!(
+            args.target.len() == 1,
+            "--replay needs exactly one --target"
+        );
+        let t = all
+            .iter()
+            .find(|t| t.name == args.target[0])
+            .expect("checked above");
+        let r = pbrl_fuzz::replay(t, file);
+        println!(
+            "{}: {} in {:.3} s, largest allocation {:.1} MiB",
+            file.display(),
+            r.outcome,
+            r.seconds,
+            r.largest_allocation as f64 / (1 << 20) as f64
+        );
+        return Ok(());
     }
     println!(
         "| reader | inputs | inputs/s | accepted | refused | panics | hangs (> {} s) | allocations > {} MiB | largest allocation | slowest input |",
