@@ -4,7 +4,7 @@
 //!
 //! Two derivations exist, and both are kept because kept datasets and results were produced
 //! with them (changing either changes every number downstream):
-//! - [`derive`]: a well-mixed seed of sub-run `index` (two SplitMix64 finalisers);
+//! - [`derive()`]: a well-mixed seed of sub-run `index` (two SplitMix64 finalisers);
 //! - [`keyed`]: `seed ^ index · gamma`, a cheap key for a seeded generator that mixes its
 //!   seed itself (`StdRng::seed_from_u64`, SplitMix64), with the odd `gamma` naming the stream
 //!   family ([`GOLDEN_GAMMA`] for episodes and query rounds, [`DERIVE_GAMMA`] for agents).
@@ -12,7 +12,7 @@
 /// SplitMix64's increment, 2⁶⁴/φ rounded to odd.
 pub const GOLDEN_GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
 
-/// The odd multiplier that separates the indices of [`derive`].
+/// The odd multiplier that separates the indices of [`derive()`].
 pub const DERIVE_GAMMA: u64 = 0xd605_bbb5_8c8a_bbd9;
 
 /// SplitMix64's output for state `z`: a well-mixed 64-bit function of its input.
