@@ -103,7 +103,8 @@ pub fn register_cells(dir: &Path, specs: &[CellSpec]) -> Result<Vec<usize>> {
     Ok(indices)
 }
 
-fn open_lock(path: &Path) -> Result<std::fs::File> {
+/// Opens (creating it and its directory if needed) the lock file at `path`, unlocked.
+pub(crate) fn open_lock(path: &Path) -> Result<std::fs::File> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io(parent))?;
     }

@@ -125,21 +125,8 @@ impl SweepLock {
     }
 
     fn take(dir: &Path, shared: bool) -> Result<SweepLock> {
-        let io = |source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        };
-        std::fs::create_dir_all(dir).map_err(io)?;
         let lock = dir.join(LOCK_FILE);
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&lock)
-            .map_err(|source| Error::Io {
-                path: lock.clone(),
-                source,
-            })?;
+        let file = crate::cells::open_lock(&lock)?;
         let taken = if shared {
             file.try_lock_shared()
         } else {

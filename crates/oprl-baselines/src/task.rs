@@ -335,16 +335,11 @@ fn metaworld_dataset(cfg: &MetaWorldDatagenConfig) -> Result<(OfflineDataset, f6
         source,
     })?;
     let lock_path = path.with_extension("lock");
-    let lock = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&lock_path)
-        .and_then(|f| f.lock().map(|()| f))
-        .map_err(|source| Error::Io {
-            path: lock_path.clone(),
-            source,
-        })?;
+    let lock = crate::cells::open_lock(&lock_path)?;
+    lock.lock().map_err(|source| Error::Io {
+        path: lock_path.clone(),
+        source,
+    })?;
     if let (Ok(ds), Ok(text)) = (
         datasets::read_d4rl_hdf5(&path),
         std::fs::read_to_string(&meta),
