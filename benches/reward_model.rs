@@ -40,7 +40,7 @@ pub fn bench(c: &mut Criterion) {
         });
         let net = TransformerConfig {
             max_episode_steps: 500,
-            ..TransformerConfig::cpu()
+            ..TransformerConfig::small()
         };
         let mut pt = TransformerRewardModel::new(
             NeuralConfig {

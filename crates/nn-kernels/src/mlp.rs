@@ -1,7 +1,7 @@
 //! Stacked ReLU MLPs: `M` independent networks of one shape in one flat parameter vector,
 //! with a hand-written backward pass and buffers reused across steps.
 //!
-//! Layout: member `k`'s parameters are the contiguous block `params[k·P..(k+1)·P]`; inside
+//! Layout: member `m`'s parameters are the contiguous block `params[m·P..(m+1)·P]`; inside
 //! it, layer `l` stores its weight `[in_l, out_l]` (row-major, `y = x·W + b`) followed by
 //! its bias `[out_l]`. Hidden layers use ReLU, the output layer is linear. Inputs are
 //! `[groups, batch, input]` where consecutive `input_group` members share one input block
@@ -180,8 +180,8 @@ impl StackedMlp {
         let widths = shape.widths();
         let (offsets, per_member) = layer_offsets(&widths);
         let mut params = vec![0.0; members * per_member];
-        for k in 0..members {
-            let block = &mut params[k * per_member..(k + 1) * per_member];
+        for member in 0..members {
+            let block = &mut params[member * per_member..(member + 1) * per_member];
             for (l, p) in widths.windows(2).enumerate() {
                 let bound = 1.0 / (p[0] as f32).sqrt();
                 let (w, b) = offsets[l];
@@ -275,15 +275,15 @@ impl StackedMlp {
         &mut self.params
     }
 
-    /// Member `k`'s parameter block.
-    pub fn member_params(&self, k: usize) -> &[f32] {
-        &self.params[k * self.per_member..(k + 1) * self.per_member]
+    /// The parameter block of member `member`.
+    pub fn member_params(&self, member: usize) -> &[f32] {
+        &self.params[member * self.per_member..(member + 1) * self.per_member]
     }
 
-    /// A single-member network holding a copy of member `k`.
-    pub fn extract_member(&self, k: usize) -> StackedMlp {
+    /// A single-member network holding a copy of member `member`.
+    pub fn extract_member(&self, member: usize) -> StackedMlp {
         Self {
-            params: self.member_params(k).to_vec(),
+            params: self.member_params(member).to_vec(),
             members: 1,
             input_group: 1,
             ..self.clone_shape()
@@ -354,9 +354,9 @@ impl StackedMlp {
         let in_block = b * self.shape.input;
         let count = acts[0].len() / (b * self.widths[1]);
         for local in 0..count {
-            let k = first + local;
-            let input = &x[(k / self.input_group) * in_block..][..in_block];
-            let p = self.member_params(k);
+            let member = first + local;
+            let input = &x[(member / self.input_group) * in_block..][..in_block];
+            let p = self.member_params(member);
             for l in 0..layers {
                 let (w_in, w_out) = (self.widths[l], self.widths[l + 1]);
                 let (before, after) = acts.split_at_mut(l);
@@ -470,24 +470,24 @@ impl StackedMlp {
     ) {
         let layers = self.widths.len() - 1;
         let in_block = b * self.shape.input;
-        for k in first..end {
-            let local = k - first;
-            let input = &x[(k / self.input_group) * in_block..][..in_block];
-            let p = self.member_params(k);
+        for member in first..end {
+            let local = member - first;
+            let input = &x[(member / self.input_group) * in_block..][..in_block];
+            let p = self.member_params(member);
             let g = &mut grads[local * self.per_member..(local + 1) * self.per_member];
             for l in (0..layers).rev() {
                 let (w_in, w_out) = (self.widths[l], self.widths[l + 1]);
                 let (wo, bo) = self.offsets[l];
                 let (lower, upper) = dzs.split_at_mut(l);
                 let dz: &[f32] = if l + 1 == layers {
-                    &d_out[k * b * w_out..(k + 1) * b * w_out]
+                    &d_out[member * b * w_out..(member + 1) * b * w_out]
                 } else {
                     &upper[0][local * b * w_out..(local + 1) * b * w_out]
                 };
                 let prev: &[f32] = if l == 0 {
                     input
                 } else {
-                    &acts[l - 1][k * b * w_in..(k + 1) * b * w_in]
+                    &acts[l - 1][member * b * w_in..(member + 1) * b * w_in]
                 };
                 let (gw, gb) = g[wo..bo + w_out].split_at_mut(bo - wo);
                 matmul_precision(
@@ -531,10 +531,10 @@ impl StackedMlp {
         }
     }
 
-    /// Forward pass of member `k` alone on `rows` inputs, allocating its own buffers (for
-    /// policy inference outside the training loop).
-    pub fn forward_member(&self, k: usize, x: &[f32], rows: usize) -> Vec<f32> {
-        let single = self.extract_member(k);
+    /// Forward pass of member `member` alone on `rows` inputs, allocating its own buffers
+    /// (for policy inference outside the training loop).
+    pub fn forward_member(&self, member: usize, x: &[f32], rows: usize) -> Vec<f32> {
+        let single = self.extract_member(member);
         let mut ws = MlpWorkspace::new(&single, rows);
         single.forward(x, &mut ws);
         ws.acts.pop().unwrap_or_default()

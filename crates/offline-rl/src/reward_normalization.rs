@@ -21,6 +21,9 @@ pub enum RewardNormalization {
     /// then add `shift` (AntMaze uses −1).
     #[default]
     ReturnRange,
+    /// Add `shift` only (the PT code's AntMaze setting for the dataset's own reward:
+    /// `r − 1`).
+    Shift,
 }
 
 /// Parameters of [`RewardNormalization::ReturnRange`] that depend on the benchmark.
@@ -31,6 +34,10 @@ pub struct ReturnRangeParams {
     pub scale: f32,
     /// Added afterwards.
     pub shift: f32,
+    /// Subtract the lowest episode return, spread evenly over each episode's steps, before
+    /// scaling (`r − G_min / T_episode`: the PT code's AntMaze setting, which puts the
+    /// worst episode's return at 0).
+    pub subtract_min_return: bool,
 }
 
 impl Default for ReturnRangeParams {
@@ -38,6 +45,7 @@ impl Default for ReturnRangeParams {
         Self {
             scale: 500.0,
             shift: 0.0,
+            subtract_min_return: false,
         }
     }
 }
@@ -49,6 +57,7 @@ impl RewardNormalization {
             RewardNormalization::None => "none",
             RewardNormalization::MinMax => "min_max",
             RewardNormalization::ReturnRange => "return_range",
+            RewardNormalization::Shift => "shift",
         }
     }
 
@@ -94,11 +103,22 @@ impl RewardNormalization {
                     )));
                 }
                 let k = f64::from(params.scale) / range;
-                Ok(rewards
-                    .iter()
-                    .map(|&r| (f64::from(r) * k) as f32 + params.shift)
-                    .collect())
+                let mut out = Vec::with_capacity(rewards.len());
+                for w in offsets.windows(2) {
+                    let offset = if params.subtract_min_return {
+                        lo / (w[1] - w[0]) as f64
+                    } else {
+                        0.0
+                    };
+                    out.extend(
+                        rewards[w[0]..w[1]]
+                            .iter()
+                            .map(|&r| ((f64::from(r) - offset) * k) as f32 + params.shift),
+                    );
+                }
+                Ok(out)
             }
+            RewardNormalization::Shift => Ok(rewards.iter().map(|&r| r + params.shift).collect()),
         }
     }
 }
@@ -170,9 +190,27 @@ mod tests {
         let p = ReturnRangeParams {
             scale: 8.0,
             shift: -1.0,
+            subtract_min_return: false,
         };
         let out = RewardNormalization::ReturnRange.apply(&ds, &r, p).unwrap();
         assert_eq!(out, vec![1.0, 1.0, 3.0, 3.0, 3.0]);
+        // The PT code's AntMaze form: the lowest return (2) spread over each episode's
+        // steps is taken off first: episode 1 (2 steps) loses 1 per step, episode 2 (3
+        // steps) 2/3 per step; then × 8/4 − 1.
+        let pt = ReturnRangeParams {
+            subtract_min_return: true,
+            ..p
+        };
+        let out = RewardNormalization::ReturnRange.apply(&ds, &r, pt).unwrap();
+        let want = [-1.0, -1.0, 5.0 / 3.0, 5.0 / 3.0, 5.0 / 3.0];
+        assert!(
+            out.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{out:?}"
+        );
+        // The worst episode's return is 0 before the shift: (−1 + 1) · 2 steps.
+        assert!((out[0] + out[1] + 2.0).abs() < 1e-6);
+        let shifted = RewardNormalization::Shift.apply(&ds, &r, p).unwrap();
+        assert_eq!(shifted, vec![0.0, 0.0, 1.0, 1.0, 1.0]);
         let mm = RewardNormalization::MinMax.apply(&ds, &r, p).unwrap();
         assert_eq!(mm, vec![0.0, 0.0, 1.0, 1.0, 1.0]);
         let flat = RewardNormalization::ReturnRange.apply(&ds, &[1.0, 1.0, 0.5, 1.0, 0.5], p);

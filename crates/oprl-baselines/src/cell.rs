@@ -178,6 +178,7 @@ impl CellResult {
 
 struct CurveHook<'a> {
     task: Task,
+    settings: &'a ScaleSettings,
     eval: &'a EvalConfig,
     points: Vec<CurvePoint>,
     seconds: f64,
@@ -187,7 +188,7 @@ impl TrainHooks<Iql> for CurveHook<'_> {
     fn on_eval(&mut self, step: u64, alg: &Iql) -> offline_rl::Result<()> {
         let t = Instant::now();
         let policy = alg.policy(0);
-        let r = evaluate(|| self.task.env(), &policy, self.eval)?;
+        let r = evaluate(|| self.task.env(self.settings), &policy, self.eval)?;
         self.points.push(CurvePoint {
             step,
             score: r.score,
@@ -434,7 +435,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         seed: derive(spec.seed, 3),
         normalize_observations: settings.iql_normalize_observations,
         precision: settings.precision,
-        ..spec.task.iql()
+        ..spec.task.iql(learned.is_none())
     };
     let source = match &learned {
         Some(l) => RewardSource::Shared(&l.rewards),
@@ -449,6 +450,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     };
     let mut hook = CurveHook {
         task: spec.task,
+        settings: &settings,
         eval: &eval,
         points: Vec::new(),
         seconds: 0.0,
@@ -467,7 +469,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     timings.iql = t.elapsed().as_secs_f64() - hook.seconds;
     let t = Instant::now();
     let policy = iql.policy(0);
-    let report = evaluate(|| spec.task.env(), &policy, &eval)?;
+    let report = evaluate(|| spec.task.env(&settings), &policy, &eval)?;
     timings.evaluation = hook.seconds + t.elapsed().as_secs_f64();
     timings.total = start.elapsed().as_secs_f64();
     let result = CellResult {

@@ -23,6 +23,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod antmaze;
 pub mod cell;
 pub mod cells;
 pub mod chain;
@@ -38,6 +39,7 @@ pub mod sweep;
 pub mod task;
 pub mod workers;
 
+pub use antmaze::{AntMazeDataset, AntMazeFile, AntMazeLayout, ANTMAZE_DATASETS};
 pub use cell::{
     learn_reward, run_cell, CellResult, CellSpec, CurvePoint, LearnedReward, RewardDiagnostics,
     Timings,

@@ -63,7 +63,7 @@ pub struct ScaleSettings {
     pub eval_episodes: usize,
     /// IQL steps between curve evaluations.
     pub eval_every: u64,
-    /// Seeds per cell of a table.
+    /// Seeds per cell of a sweep when the command line names none (`--seeds`).
     pub seeds: usize,
     /// Query segment length (steps). The paper does not state its default; Fig. 8/9 use 100
     /// and 200.
@@ -89,6 +89,11 @@ pub struct ScaleSettings {
     /// the same.
     #[serde(default, skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
+    /// Where the datasets a user has are read from (the AntMaze tasks: D4RL files or a
+    /// Minari datasets root; see `oprl_baselines::antmaze`). Omitted from result files when
+    /// unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data_dir: Option<std::path::PathBuf>,
 }
 
 impl ScaleSettings {
@@ -120,6 +125,9 @@ impl ScaleSettings {
             relabel,
             precision
         );
+        if let Some(d) = &o.data_dir {
+            self.data_dir = Some(d.clone());
+        }
         if let Some(s) = o.window_stride {
             self.window_stride = Some(s);
         }
@@ -253,6 +261,9 @@ pub struct SettingsOverride {
     /// Arithmetic of the matrix products.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub precision: Option<Precision>,
+    /// Where user datasets (AntMaze) are read from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub data_dir: Option<std::path::PathBuf>,
 }
 
 impl SettingsOverride {
@@ -308,7 +319,7 @@ impl Scale {
                     heads: 1,
                     ff_dim: 64,
                     pref_attn_dim: 32,
-                    ..TransformerConfig::cpu()
+                    ..TransformerConfig::small()
                 },
                 // Measured on the medium maze: the label loss after the last round is the
                 // same at 50 and 150 steps per label (0.416), higher at 10 in early rounds.
@@ -321,6 +332,7 @@ impl Scale {
                 max_pool: Some(2000),
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
+                data_dir: None,
             },
             // The differences from `cpu`, field by field.
             Scale::CpuV1 => ScaleSettings {
@@ -350,7 +362,7 @@ impl Scale {
                     heads: 1,
                     ff_dim: 16,
                     pref_attn_dim: 8,
-                    ..TransformerConfig::cpu()
+                    ..TransformerConfig::small()
                 },
                 retrain: RetrainSchedule::PerLabel { steps_per_label: 2 },
                 oprl_fit_steps: 3,
@@ -375,6 +387,7 @@ impl Scale {
                 max_pool: None,
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
+                data_dir: None,
             },
         }
     }

@@ -79,30 +79,38 @@ struct PaperTable {
     tasks: std::collections::BTreeMap<String, std::collections::BTreeMap<String, [f64; 2]>>,
 }
 
-fn paper_table() -> &'static PaperTable {
-    static TABLE: std::sync::OnceLock<PaperTable> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        serde_json::from_str(include_str!("../paper/metaworld.json")).unwrap_or(PaperTable {
-            source: String::new(),
-            tasks: Default::default(),
-        })
+/// The paper's published tables: Meta-World (Tables 1 and 3) and AntMaze (Table 2).
+fn paper_tables() -> &'static [PaperTable] {
+    static TABLES: std::sync::OnceLock<Vec<PaperTable>> = std::sync::OnceLock::new();
+    TABLES.get_or_init(|| {
+        [
+            include_str!("../paper/metaworld.json"),
+            include_str!("../paper/antmaze.json"),
+        ]
+        .iter()
+        .filter_map(|text| serde_json::from_str(text).ok())
+        .collect()
     })
 }
 
+fn paper_table_of(task: &str) -> Option<&'static PaperTable> {
+    paper_tables().iter().find(|t| t.tasks.contains_key(task))
+}
+
 /// The paper's score (mean, std over 5 seeds, 10 queries, paper scale) for `method` on
-/// `task` (our `-v3` name of its `-v2` task), where it published one: OPRL, PT, PT+PDS,
-/// OPRIDE and True Reward on the 30 Meta-World tasks of its Table 3.
+/// `task` (our `-v3` name of its Meta-World `-v2` task, or the D4RL AntMaze name), where it
+/// published one: OPRL, PT, PT+PDS, OPRIDE and True Reward on the 30 Meta-World tasks of
+/// its Table 3 and the six AntMaze datasets of its Table 2.
 pub fn paper_score(task: &str, method: &str) -> Option<(f64, f64)> {
-    paper_table()
-        .tasks
-        .get(task)
+    paper_table_of(task)
+        .and_then(|t| t.tasks.get(task))
         .and_then(|m| m.get(method))
         .map(|v| (v[0], v[1]))
 }
 
-/// Where [`paper_score`]'s numbers come from.
-pub fn paper_source() -> &'static str {
-    &paper_table().source
+/// Where [`paper_score`]'s numbers for `task` come from.
+pub fn paper_source(task: &str) -> Option<&'static str> {
+    paper_table_of(task).map(|t| t.source.as_str())
 }
 
 #[cfg(test)]
@@ -128,6 +136,12 @@ mod tests {
         assert_eq!(paper_score("hammer-v3", "true-reward"), Some((96.3, 0.6)));
         assert_eq!(paper_score("coffee-push-v3", "oprl"), Some((1.7, 1.7)));
         assert_eq!(paper_score("push-v3", "pt-ob"), None);
-        assert!(paper_source().contains("Table 3"));
+        assert!(paper_source("push-v3").is_some_and(|s| s.contains("Table 3")));
+        assert!(paper_source("antmaze-umaze-v2").is_some_and(|s| s.contains("Table 2")));
+        assert_eq!(
+            paper_score("antmaze-large-play-v2", "opride"),
+            Some((27.5, 12.5))
+        );
+        assert_eq!(paper_source("maze-umaze"), None);
     }
 }

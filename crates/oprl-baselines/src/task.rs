@@ -4,12 +4,13 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use crate::antmaze::{AntMazeEnv, AntMazeFile, ANTMAZE_DATASETS};
 use crate::error::{Error, Result};
 use crate::scale::ScaleSettings;
 use datasets::OfflineDataset;
 use envs::sim::{MetaWorldDatagenConfig, SimEnv};
 use envs::{BoxSpace, Env, MazeConfig, MazeDatagenConfig, MazeLayout, MazeStart, PointMaze, Step};
-use offline_rl::IqlConfig;
+use offline_rl::{IqlConfig, RewardNormalization};
 
 /// The 50 Meta-World MT1 tasks (`-v3`: the names current Meta-World gives the paper's `-v2`
 /// tasks).
@@ -114,13 +115,17 @@ pub const TABLE_3_TASKS: [&str; 30] = [
     "window-close-v3",
 ];
 
-/// A task a method runs on. Serialized as its name (`maze-umaze`, `push-v3`).
+/// A task a method runs on. Serialized as its name (`maze-umaze`, `push-v3`,
+/// `antmaze-umaze-v2`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Task {
     /// The native point maze (pure Rust, no simulator).
     Maze(MazeLayout),
     /// A Meta-World MT1 task through the simulator bridge (index into [`METAWORLD_TASKS`]).
     MetaWorld(usize),
+    /// A D4RL AntMaze dataset the user has, under the settings' `data_dir` (index into
+    /// [`ANTMAZE_DATASETS`]), evaluated through the simulator bridge.
+    AntMaze(usize),
 }
 
 impl Serialize for Task {
@@ -154,6 +159,8 @@ pub enum TaskEnv {
     Maze(PointMaze),
     /// A simulator server.
     Sim(Box<SimEnv>),
+    /// An AntMaze environment laid out as its dataset.
+    AntMaze(Box<AntMazeEnv>),
 }
 
 impl Env for TaskEnv {
@@ -161,36 +168,42 @@ impl Env for TaskEnv {
         match self {
             TaskEnv::Maze(e) => e.name(),
             TaskEnv::Sim(e) => e.name(),
+            TaskEnv::AntMaze(e) => e.name(),
         }
     }
     fn observation_space(&self) -> BoxSpace {
         match self {
             TaskEnv::Maze(e) => e.observation_space(),
             TaskEnv::Sim(e) => e.observation_space(),
+            TaskEnv::AntMaze(e) => e.observation_space(),
         }
     }
     fn action_space(&self) -> BoxSpace {
         match self {
             TaskEnv::Maze(e) => e.action_space(),
             TaskEnv::Sim(e) => e.action_space(),
+            TaskEnv::AntMaze(e) => e.action_space(),
         }
     }
     fn max_episode_steps(&self) -> usize {
         match self {
             TaskEnv::Maze(e) => e.max_episode_steps(),
             TaskEnv::Sim(e) => e.max_episode_steps(),
+            TaskEnv::AntMaze(e) => e.max_episode_steps(),
         }
     }
     fn reset(&mut self, seed: u64) -> envs::Result<Vec<f32>> {
         match self {
             TaskEnv::Maze(e) => e.reset(seed),
             TaskEnv::Sim(e) => e.reset(seed),
+            TaskEnv::AntMaze(e) => e.reset(seed),
         }
     }
     fn step(&mut self, action: &[f32]) -> envs::Result<Step> {
         match self {
             TaskEnv::Maze(e) => e.step(action),
             TaskEnv::Sim(e) => e.step(action),
+            TaskEnv::AntMaze(e) => e.step(action),
         }
     }
 }
@@ -215,14 +228,25 @@ impl Task {
             .iter()
             .map(|&l| Task::Maze(l))
             .chain((0..METAWORLD_TASKS.len()).map(Task::MetaWorld))
+            .chain((0..ANTMAZE_DATASETS.len()).map(Task::AntMaze))
             .collect()
     }
 
-    /// Stable name, e.g. `maze-umaze` or `push-v3`.
+    /// Stable name, e.g. `maze-umaze`, `push-v3` or `antmaze-umaze-v2`.
     pub fn name(self) -> String {
         match self {
             Task::Maze(l) => format!("maze-{}", l.name()),
             Task::MetaWorld(i) => METAWORLD_TASKS[i].to_string(),
+            Task::AntMaze(i) => ANTMAZE_DATASETS[i].d4rl.to_string(),
+        }
+    }
+
+    /// The AntMaze file of this task under the settings' data directory (`None` for the
+    /// other tasks).
+    pub fn antmaze_file(self, settings: &ScaleSettings) -> Result<Option<AntMazeFile>> {
+        match self {
+            Task::AntMaze(i) => antmaze_file(i, settings).map(Some),
+            _ => Ok(None),
         }
     }
 
@@ -248,8 +272,9 @@ impl Task {
     /// The evaluation environment. Maze episodes start in a seeded random floor cell, so the
     /// success rate grades a policy over the whole maze (from one fixed start, as maze2d
     /// evaluates, a deterministic policy scores only 0 or 100); Meta-World episodes cycle
-    /// the task's seeded goal configurations with the episode seed.
-    pub fn env(self) -> envs::Result<TaskEnv> {
+    /// the task's seeded goal configurations with the episode seed; AntMaze is evaluated as
+    /// [`crate::antmaze`] describes.
+    pub fn env(self, settings: &ScaleSettings) -> envs::Result<TaskEnv> {
         Ok(match self {
             Task::Maze(layout) => TaskEnv::Maze(PointMaze::new(MazeConfig {
                 layout,
@@ -261,6 +286,24 @@ impl Task {
                 0,
                 &sim_python()?,
             )?)),
+            Task::AntMaze(i) => {
+                let file = antmaze_file(i, settings).map_err(|e| match e {
+                    Error::Config {
+                        config,
+                        field,
+                        problem,
+                    } => envs::Error::Config {
+                        config,
+                        field,
+                        problem,
+                    },
+                    other => envs::Error::Simulator {
+                        message: other.to_string(),
+                        retryable: false,
+                    },
+                })?;
+                TaskEnv::AntMaze(Box::new(file.env(&sim_python()?)?))
+            }
         })
     }
 
@@ -291,6 +334,11 @@ impl Task {
                 };
                 metaworld_dataset(&cfg)
             }
+            Task::AntMaze(i) => {
+                let ds = antmaze_file(i, settings)?.read()?;
+                let rate = crate::antmaze::success_rate(&ds);
+                Ok((ds, rate))
+            }
         }
     }
 
@@ -299,21 +347,47 @@ impl Task {
         match self {
             Task::Maze(l) => l.episode_steps(),
             Task::MetaWorld(_) => 500,
+            Task::AntMaze(i) => ANTMAZE_DATASETS[i].horizon(),
         }
     }
 
-    /// The IQL preset.
-    pub fn iql(self) -> IqlConfig {
+    /// The IQL preset, for the dataset's own reward (`true_reward`) or a learned one.
+    /// AntMaze follows the PT code: the true reward shifted to `r − 1`; a learned reward
+    /// scaled by the episode-return range (less each episode's share of the lowest return)
+    /// times the episode limit, then shifted by −1.
+    pub fn iql(self, true_reward: bool) -> IqlConfig {
         match self {
             Task::Maze(_) => IqlConfig::maze(),
             Task::MetaWorld(_) => IqlConfig::metaworld(),
+            Task::AntMaze(i) => {
+                let mut c = IqlConfig::antmaze();
+                c.return_range.scale = ANTMAZE_DATASETS[i].horizon() as f32;
+                if true_reward {
+                    c.reward_normalization = RewardNormalization::Shift;
+                }
+                c
+            }
         }
     }
 
-    /// Whether the task needs the Python simulator.
+    /// Whether the task needs the Python simulator (to make its data or to evaluate).
     pub fn needs_simulator(self) -> bool {
-        matches!(self, Task::MetaWorld(_))
+        matches!(self, Task::MetaWorld(_) | Task::AntMaze(_))
     }
+}
+
+/// The file of AntMaze dataset `i` under the settings' data directory.
+fn antmaze_file(i: usize, settings: &ScaleSettings) -> Result<AntMazeFile> {
+    let dataset = ANTMAZE_DATASETS[i];
+    let dir = settings.data_dir.as_deref().ok_or_else(|| Error::Config {
+        config: "task",
+        field: "data_dir",
+        problem: format!(
+            "{} is read from a file you have: name its directory with --data-dir",
+            dataset.d4rl
+        ),
+    })?;
+    dataset.locate(dir)
 }
 
 /// A cached Meta-World dataset (`<cache>/datasets/<task>-<recipe hash>.hdf5`, success rate

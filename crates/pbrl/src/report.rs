@@ -289,10 +289,16 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
         let _ = writeln!(out, "{row}");
     }
     if any_paper {
+        let mut sources: Vec<&str> = Vec::new();
+        for source in tasks.iter().filter_map(|t| oprl_baselines::paper_source(t)) {
+            if !sources.contains(&source) {
+                sources.push(source);
+            }
+        }
         let _ = writeln!(
             out,
             "\nIn parentheses: the paper's number for the same method and task ({}).",
-            oprl_baselines::paper_source()
+            sources.join("; ")
         );
     }
     out

@@ -93,9 +93,10 @@ impl TransformerConfig {
         Self::default()
     }
 
-    /// A smaller preset for CPU runs: embedding 64, 1 layer, 2 heads, feed-forward 128,
-    /// preference attention 64 (about 16× fewer multiply-adds than the paper's).
-    pub fn cpu() -> Self {
+    /// A smaller preset: embedding 64, 1 layer, 2 heads, feed-forward 128, preference
+    /// attention 64 (about 16× fewer multiply-adds than the paper's). The experiment scales
+    /// start from it and set their own sizes.
+    pub fn small() -> Self {
         Self {
             embed_dim: 64,
             heads: 2,

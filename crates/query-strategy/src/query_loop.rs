@@ -32,8 +32,9 @@ impl RetrainSchedule {
         steps_per_label: 10_000,
     };
 
-    /// The CPU-scale schedule (the default): 200 steps per label.
-    pub const CPU: RetrainSchedule = RetrainSchedule::PerLabel {
+    /// A reduced schedule, 200 steps per label (the default of a `QueryLoop`; the
+    /// experiment scales set their own).
+    pub const REDUCED: RetrainSchedule = RetrainSchedule::PerLabel {
         steps_per_label: 200,
     };
 
@@ -48,7 +49,7 @@ impl RetrainSchedule {
 
 impl Default for RetrainSchedule {
     fn default() -> Self {
-        Self::CPU
+        Self::REDUCED
     }
 }
 

@@ -410,6 +410,6 @@ fn the_retrain_schedule_scales_with_the_labels_and_cold_starts_on_request() {
     assert_eq!(crate::RetrainSchedule::PAPER.steps(3), Some(30_000));
     assert_eq!(
         QueryLoopConfig::default().retrain,
-        crate::RetrainSchedule::CPU
+        crate::RetrainSchedule::REDUCED
     );
 }

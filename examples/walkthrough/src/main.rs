@@ -80,7 +80,7 @@ fn main() -> anyhow::Result<()> {
                 ff_dim: 64,
                 pref_attn_dim: 32,
                 max_episode_steps: maze.layout.episode_steps(),
-                ..TransformerConfig::cpu()
+                ..TransformerConfig::small()
             },
             members: 5,
             seed: 1,

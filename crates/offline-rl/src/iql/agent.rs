@@ -52,11 +52,11 @@ const ACTOR_NOISE_SALT: u64 = 0x5bd1_e995_0000_0001;
 
 pub(super) const HALF_LN_2PI: f32 = 0.918_938_5;
 
-/// The seed of agent `k` of a run seeded `seed` (SplitMix64 derivation).
-pub fn agent_seed(seed: u64, k: usize) -> u64 {
+/// The seed of agent `agent` of a run seeded `seed` (SplitMix64 derivation).
+pub fn agent_seed(seed: u64, agent: usize) -> u64 {
     datasets::seed::mix(datasets::seed::keyed(
         seed,
-        k as u64,
+        agent as u64,
         datasets::seed::DERIVE_GAMMA,
     ))
 }

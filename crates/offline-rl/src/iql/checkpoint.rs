@@ -61,10 +61,10 @@ impl Iql {
                 meta.data_fingerprint, data.fingerprint
             )));
         }
-        let k = meta.agent_seeds.len();
-        if meta.rng_states.len() != k || meta.adam_steps.len() != k {
+        let agents = meta.agent_seeds.len();
+        if meta.rng_states.len() != agents || meta.adam_steps.len() != agents {
             return Err(fail(format!(
-                "{} RNG states and {} optimiser step counts for {k} agents",
+                "{} RNG states and {} optimiser step counts for {agents} agents",
                 meta.rng_states.len(),
                 meta.adam_steps.len()
             )));

@@ -95,7 +95,9 @@ impl IqlConfig {
         Self::default()
     }
 
-    /// The PT code's AntMaze setting (τ 0.9, α 10, 1000-step range, shifted by −1).
+    /// The PT code's AntMaze setting for learned rewards: τ 0.9, α 10, rewards less each
+    /// episode's share of the lowest return, scaled to a 1000-step return range, shifted by
+    /// −1 (for the dataset's own reward the PT code only shifts: [`RewardNormalization::Shift`]).
     pub fn antmaze() -> Self {
         Self {
             expectile: 0.9,
@@ -103,6 +105,7 @@ impl IqlConfig {
             return_range: ReturnRangeParams {
                 scale: 1000.0,
                 shift: -1.0,
+                subtract_min_return: true,
             },
             ..Self::default()
         }

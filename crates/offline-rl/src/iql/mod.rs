@@ -57,22 +57,22 @@ impl Iql {
         Self::with_seeds(config, data, seeds)
     }
 
-    /// One agent per seed in `agent_seeds`: agent `k`'s initial weights and minibatch
+    /// One agent per seed in `agent_seeds`: agent `a`'s initial weights and minibatch
     /// stream depend on its seed alone, so a batched run equals separate runs with the
-    /// same seeds. With per-agent rewards, agent `k` trains on column `k`.
+    /// same seeds. With per-agent rewards, agent `a` trains on column `a`.
     pub fn with_seeds(config: IqlConfig, data: IqlData, agent_seeds: Vec<u64>) -> Result<Self> {
         config.validate()?;
-        let k = agent_seeds.len();
-        if k == 0 {
+        let agents = agent_seeds.len();
+        if agents == 0 {
             return Err(Error::Config {
                 config: "iql",
                 field: "agents",
                 problem: "at least one agent is needed, found 0".into(),
             });
         }
-        if data.rewards.len() != 1 && data.rewards.len() != k {
+        if data.rewards.len() != 1 && data.rewards.len() != agents {
             return Err(Error::Training(format!(
-                "{} reward columns for {k} agents: give one shared column or one per agent",
+                "{} reward columns for {agents} agents: give one shared column or one per agent",
                 data.rewards.len()
             )));
         }
@@ -101,11 +101,14 @@ impl Iql {
         self.data.clone()
     }
 
-    /// Every trained parameter of agent `k` by network (the target critics excluded: they
-    /// follow by Polyak averaging, not by gradient).
+    /// Every trained parameter of agent `agent` by network (the target critics excluded:
+    /// they follow by Polyak averaging, not by gradient).
     #[cfg(test)]
-    pub(crate) fn trained_parameters_for_tests(&self, k: usize) -> Vec<(&'static str, Vec<f32>)> {
-        let a = &self.agents[k];
+    pub(crate) fn trained_parameters_for_tests(
+        &self,
+        agent: usize,
+    ) -> Vec<(&'static str, Vec<f32>)> {
+        let a = &self.agents[agent];
         vec![
             ("twin critics", a.q.params().to_vec()),
             ("value", a.v.params().to_vec()),
@@ -124,13 +127,13 @@ impl Iql {
         &self.agent_seeds
     }
 
-    /// Value estimates `V(s)` of agent `k` on raw observations (`rows × obs_dim`).
-    pub fn values(&self, k: usize, observations: &[f32], rows: usize) -> Vec<f32> {
+    /// Value estimates `V(s)` of agent `agent` on raw observations (`rows × obs_dim`).
+    pub fn values(&self, agent: usize, observations: &[f32], rows: usize) -> Vec<f32> {
         let mut x = observations.to_vec();
         if let Some(n) = &self.data.obs_norm {
             n.apply(&mut x);
         }
-        self.agents[k].v.forward_member(0, &x, rows)
+        self.agents[agent].v.forward_member(0, &x, rows)
     }
 
     /// `n` steps of every agent, with agents spread over the threads and no
@@ -140,8 +143,8 @@ impl Iql {
         const CHUNK: u64 = 16;
         let (data, cfg, step0) = (&self.data, &self.config, self.step);
         let shared = data.rewards.len() == 1;
-        let run = |k: usize, agent: &mut Agent, from: u64, to: u64| {
-            let rewards = &data.rewards[if shared { 0 } else { k }];
+        let run = |index: usize, agent: &mut Agent, from: u64, to: u64| {
+            let rewards = &data.rewards[if shared { 0 } else { index }];
             let mut last = AgentLosses::default();
             for t in from..to {
                 last = agent.step(data, rewards, cfg, actor_lr(cfg, step0 + t));

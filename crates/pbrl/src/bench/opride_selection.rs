@@ -23,7 +23,7 @@ pub fn opride_selection(members: usize) -> anyhow::Result<String> {
     let aug = strategy.augmented_pool(&pool, &mut StdRng::seed_from_u64(3));
     let net = TransformerConfig {
         max_episode_steps: EPISODE,
-        ..TransformerConfig::cpu()
+        ..TransformerConfig::small()
     };
     let model = bench_model::<TransformerNet>(net, members, TrainConfig::default())?;
     let mut bases: Vec<usize> = aug.iter().map(|x| x.0).collect();
@@ -46,7 +46,7 @@ pub fn opride_selection(members: usize) -> anyhow::Result<String> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "# OPRIDE selection round\n\n|D_aug| = {} ({} base segments of 50 steps × 10 weightings), M = {members} PT members (cpu preset), OB k = 0.1, VD Eq. 9.\n",
+        "# OPRIDE selection round\n\n|D_aug| = {} ({} base segments of 50 steps × 10 weightings), M = {members} PT members (small preset), OB k = 0.1, VD Eq. 9.\n",
         aug.len(),
         bases.len()
     );

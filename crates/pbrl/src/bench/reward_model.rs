@@ -60,7 +60,7 @@ pub(super) fn pt_cpu_step(
     let c = TransformerConfig {
         max_episode_steps: EPISODE,
         precision,
-        ..TransformerConfig::cpu()
+        ..TransformerConfig::small()
     };
     seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
 }
@@ -114,7 +114,7 @@ pub(super) fn pt_cpu_relabel(ds: &OfflineDataset) -> anyhow::Result<f64> {
     relabel_speed::<TransformerNet>(
         TransformerConfig {
             max_episode_steps: EPISODE,
-            ..TransformerConfig::cpu()
+            ..TransformerConfig::small()
         },
         ds,
     )
@@ -134,7 +134,7 @@ pub(super) const FAMILIES: [Family; 3] = [
         relabel: pt_relabel,
     },
     Family {
-        name: "PT cpu preset (64, 1 layer, 2 heads)",
+        name: "PT small preset (64, 1 layer, 2 heads)",
         torch: "pt-cpu",
         run: pt_cpu_step,
         relabel: pt_cpu_relabel,

@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 /// What `pbrl bench` measures.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// Reward-model training steps/s (MLP, PT paper, PT cpu preset), batched vs sequential
+    /// Reward-model training steps/s (MLP, PT paper, PT small preset), batched vs sequential
     /// ensemble members, relabelling throughput.
     RewardModel(RewardModelBenchArgs),
     /// One OPRIDE selection round (|D_aug| ≈ 10 000, M PT members at the CPU preset), reward

@@ -62,9 +62,13 @@ pub enum Command {
         #[arg(long, value_delimiter = ',', default_value = "2,5,10,20")]
         budgets: Vec<usize>,
     },
-    /// Tables 1 and 3 of the paper: OPRL, PT, PT+PDS, OPRIDE and True Reward on the Meta-World
-    /// tasks (through the bridge), with the paper's numbers beside ours. Table 2 (AntMaze)
-    /// needs D4RL's files.
+    /// The paper's tables: OPRL, PT, PT+PDS, OPRIDE, its best variant and True Reward, with
+    /// the paper's numbers beside ours
+    ///
+    /// Tables 1 and 3 on Meta-World tasks (through the bridge); Table 2 on the D4RL AntMaze
+    /// datasets you have (`--data-dir DIR`: D4RL files `antmaze-umaze-v2.hdf5` …, or a
+    /// Minari datasets root holding `D4RL/antmaze/umaze-v1` …), evaluated in
+    /// gymnasium-robotics' AntMaze.
     Table {
         /// 1 (10 Meta-World tasks), 2 (AntMaze), 3 (30 Meta-World tasks).
         #[arg(value_enum)]
@@ -78,9 +82,9 @@ pub enum Command {
         /// Changes to the scale's settings.
         #[command(flatten)]
         settings: SettingsArgs,
-        /// Seeds per cell (the paper: 5).
-        #[arg(long, default_value_t = 3)]
-        seeds: u64,
+        /// Seeds per cell (default: the scale's own, 5 for `cpu` and `paper`, as the paper).
+        #[arg(long)]
+        seeds: Option<u64>,
         /// Worker threads, one cell each (0: one per core).
         #[arg(long, default_value_t = 0)]
         workers: usize,

@@ -50,6 +50,11 @@ pub struct SettingsArgs {
     /// the CPU has it; results record the kernel path).
     #[arg(long)]
     pub precision: Option<nn_kernels::Precision>,
+    /// Where the datasets you have are read from: for the AntMaze tasks (`pbrl table 2`),
+    /// `antmaze-umaze-v2.hdf5` …, D4RL's download names (`Ant_maze_u-maze_…_sparse_fixed.hdf5`),
+    /// or a Minari datasets root holding `D4RL/antmaze/umaze-v1` … (`~/.minari/datasets`).
+    #[arg(long, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
 }
 
 fn parse_relabel(s: &str) -> Result<oprl_baselines::RelabelMode, String> {
@@ -90,6 +95,17 @@ impl SettingsArgs {
             dataset_episodes => dataset_episodes,
             precision => precision
         );
+        if let Some(dir) = &self.data_dir {
+            // Absolute, so that cells computed elsewhere (a cluster's array tasks) find it.
+            let abs = std::fs::canonicalize(dir)
+                .with_context(|| format!("--data-dir {}", dir.display()))?;
+            anyhow::ensure!(
+                abs.is_dir(),
+                "--data-dir {}: not a directory",
+                dir.display()
+            );
+            o.data_dir = Some(abs);
+        }
         Ok(o)
     }
 }

@@ -23,9 +23,10 @@ pub struct SweepArgs {
     /// Changes to the scale's settings.
     #[command(flatten)]
     pub settings: SettingsArgs,
-    /// Seeds per cell.
-    #[arg(long, default_value_t = 2)]
-    pub seeds: u64,
+    /// Seeds per cell (default: the scale's own, `seeds` in its settings: 5 for `cpu` and
+    /// `paper`, 2 for `tiny`).
+    #[arg(long)]
+    pub seeds: Option<u64>,
     /// Tasks (comma-separated).
     #[arg(long, default_value = "maze-umaze,maze-medium", value_delimiter = ',')]
     pub tasks: Vec<String>,
@@ -69,7 +70,7 @@ pub enum PaperTable {
     /// Table 1: the ten Meta-World tasks.
     #[value(name = "1")]
     One,
-    /// Table 2: AntMaze (needs D4RL's files).
+    /// Table 2: the six D4RL AntMaze datasets (files you have: `--data-dir`).
     #[value(name = "2")]
     Two,
     /// Table 3: the thirty Meta-World tasks.
@@ -77,24 +78,20 @@ pub enum PaperTable {
     Three,
 }
 
-/// `pbrl table N`: OPRL, PT, PT+PDS, OPRIDE and True Reward on the table's tasks.
+/// `pbrl table N`: the table's methods ([`TABLE_METHODS`]) on its tasks.
 pub(super) fn table(
     table: PaperTable,
     out: Option<&std::path::Path>,
     scale: oprl_baselines::Scale,
     settings: &SettingsArgs,
-    (seeds, workers): (u64, usize),
+    (seeds, workers): (Option<u64>, usize),
     executor: &ExecutorArgs,
 ) -> anyhow::Result<()> {
-    let (number, tasks): (u8, &[&str]) = match table {
+    let (number, tasks): (u8, Vec<String>) = match table {
         // Table 1 is the first ten rows of Table 3, in the paper's order.
-        PaperTable::One => (1, &oprl_baselines::TABLE_1_TASKS),
-        PaperTable::Three => (3, &oprl_baselines::TABLE_3_TASKS),
-        PaperTable::Two => anyhow::bail!(
-            "table 2 is D4RL AntMaze, whose files cannot be downloaded here: read yours \
-             with datasets::read_d4rl_hdf5 (see the README); the native point-maze \
-             comparison is `pbrl demo`"
-        ),
+        PaperTable::One => (1, names(&oprl_baselines::TABLE_1_TASKS)),
+        PaperTable::Three => (3, names(&oprl_baselines::TABLE_3_TASKS)),
+        PaperTable::Two => (2, antmaze_tasks(settings)?),
     };
     let args = SweepArgs {
         out: Some(
@@ -104,17 +101,65 @@ pub(super) fn table(
         scale,
         settings: settings.clone(),
         seeds,
-        tasks: tasks.iter().map(|t| t.to_string()).collect(),
+        tasks,
         methods: Vec::new(),
         workers,
         executor: executor.clone(),
     };
-    sweep(
-        "table",
-        &args,
-        resolve_methods(&["oprl", "pt", "pt-pds", "opride", "true-reward"])?,
-        None,
-    )
+    sweep("table", &args, resolve_methods(&TABLE_METHODS)?, None)
+}
+
+/// The tables' methods: the paper's columns, with OPRIDE's best variant beside the literal
+/// method (centred VD with {0, 1} weights: the best OPRIDE form on the native maze, see the
+/// book's maze results).
+const TABLE_METHODS: [&str; 6] = [
+    "oprl",
+    "pt",
+    "pt-pds",
+    "opride",
+    "opride-centred-bernoulli",
+    "true-reward",
+];
+
+fn names(tasks: &[&str]) -> Vec<String> {
+    tasks.iter().map(|t| t.to_string()).collect()
+}
+
+/// Table 2's tasks: the AntMaze datasets found under `--data-dir` (what is missing is said,
+/// with where it was looked for; none found is an error).
+fn antmaze_tasks(settings: &SettingsArgs) -> anyhow::Result<Vec<String>> {
+    let Some(dir) = &settings.data_dir else {
+        anyhow::bail!(
+            "table 2 runs on the D4RL AntMaze datasets you have: name their directory with \
+             --data-dir DIR (D4RL files such as antmaze-umaze-v2.hdf5, or a Minari datasets \
+             root holding D4RL/antmaze/umaze-v1 …); the native point-maze comparison is \
+             `pbrl demo`"
+        )
+    };
+    let mut found = Vec::new();
+    for d in oprl_baselines::ANTMAZE_DATASETS {
+        match d.find(dir) {
+            Some(f) => {
+                eprintln!("pbrl table: {}: {}", d.d4rl, f.path.display());
+                found.push(d.d4rl.to_string());
+            }
+            None => eprintln!(
+                "pbrl table: {}: not found (looked for {}); its row is left out",
+                d.d4rl,
+                d.candidates(dir)
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
+    }
+    anyhow::ensure!(
+        !found.is_empty(),
+        "--data-dir {}: none of Table 2's six AntMaze datasets is there (see above)",
+        dir.display()
+    );
+    Ok(found)
 }
 
 pub(super) fn resolve_methods(names: &[&str]) -> anyhow::Result<Vec<oprl_baselines::MethodConfig>> {
@@ -130,7 +175,6 @@ pub(super) fn sweep(
     default_methods: Vec<oprl_baselines::MethodConfig>,
     budgets: Option<&[usize]>,
 ) -> anyhow::Result<()> {
-    anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
     let out = args
         .out
         .clone()
@@ -138,6 +182,8 @@ pub(super) fn sweep(
     let scale = args.scale;
     let overrides = args.settings.overrides()?;
     let settings = scale.settings().with(&overrides)?;
+    let seeds = args.seeds.unwrap_or(settings.seeds as u64);
+    anyhow::ensure!(seeds >= 1, "--seeds must be at least 1");
     let methods = if args.methods.is_empty() {
         default_methods
     } else {
@@ -182,7 +228,7 @@ pub(super) fn sweep(
     let spec = oprl_baselines::SweepSpec {
         methods,
         tasks,
-        seeds: (0..args.seeds).collect(),
+        seeds: (0..seeds).collect(),
         scale,
         overrides,
     };
