@@ -53,7 +53,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if is_closed_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", pbrl::cli::error_message(&e));
+            // Even with stderr closed the exit status says it failed.
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), "error: {}", pbrl::cli::error_message(&e));
             ExitCode::FAILURE
         }
     }

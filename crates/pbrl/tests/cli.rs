@@ -262,6 +262,30 @@ fn a_closed_pipe_ends_quietly_and_a_full_disk_is_a_plain_error() {
 }
 
 #[test]
+fn a_sweep_with_its_progress_stream_closed_still_finishes_and_keeps_its_table() {
+    use std::process::Stdio;
+    // `pbrl demo … 2>&1 | head`: stderr goes away while cells are computed. Progress lines
+    // that cannot be printed are dropped; the cells and table.md are still written.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args(["demo", "--scale", "tiny", "--tasks", "maze-umaze"])
+        .args(["--methods", "pt,true-reward", "--seeds", "1", "--out"])
+        .arg(tmp.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stderr.take());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let table = std::fs::read_to_string(tmp.path().join("table.md")).unwrap();
+    assert!(
+        table.contains("| pt |") && table.contains("| true-reward |"),
+        "{table}"
+    );
+}
+
+#[test]
 fn the_report_refuses_misplaced_and_unreadable_results() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().to_str().unwrap();

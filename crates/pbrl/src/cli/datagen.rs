@@ -84,7 +84,7 @@ pub(super) fn datagen(cmd: &DatagenCommand) -> anyhow::Result<()> {
             seed,
             out,
         } => {
-            let python = envs::sim::python(&|m| eprintln!("pbrl: {m}"))?;
+            let python = envs::sim::python(&|m| note!("pbrl: {m}"))?;
             let cfg = envs::sim::MetaWorldDatagenConfig {
                 task: task.clone(),
                 episodes: *episodes,
@@ -92,7 +92,7 @@ pub(super) fn datagen(cmd: &DatagenCommand) -> anyhow::Result<()> {
                 ..Default::default()
             };
             let g = envs::sim::generate_metaworld_dataset(&cfg, &python, &|d, n| {
-                eprintln!("  episode {d}/{n}, {:.0}s", started.elapsed().as_secs_f64());
+                note!("  episode {d}/{n}, {:.0}s", started.elapsed().as_secs_f64());
             })?;
             let out = out
                 .clone()

@@ -12,6 +12,15 @@ macro_rules! say {
     }};
 }
 
+/// Progress and notes on standard error. A closed or full stderr (`2>&1 | head`) must not
+/// stop a sweep: what fails to print is dropped, the work goes on.
+macro_rules! note {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr().lock(), $($arg)*);
+    }};
+}
+
 mod bench;
 mod chain;
 mod datagen;
@@ -225,7 +234,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Datagen(cmd) => datagen::datagen(cmd),
         Command::Sim(SimCommand::Setup { python }) => {
             let cache = envs::sim::cache_dir();
-            let py = envs::sim::setup(&cache, python, &|m| eprintln!("pbrl sim setup: {m}"))?;
+            let py = envs::sim::setup(&cache, python, &|m| note!("pbrl sim setup: {m}"))?;
             say!("simulator python: {}", py.display());
             say!("use it with PBRL_SIM_PYTHON={}", py.display());
             Ok(())

@@ -46,7 +46,7 @@ pub(super) fn report(dir: &Path, format: ReportFormat, svg: Option<&Path>) -> an
             )
         })?;
         std::fs::write(path, plot).with_context(|| format!("writing {}", path.display()))?;
-        eprintln!("plot written to {}", path.display());
+        note!("plot written to {}", path.display());
     }
     Ok(())
 }

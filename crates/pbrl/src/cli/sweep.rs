@@ -140,10 +140,10 @@ fn antmaze_tasks(settings: &SettingsArgs) -> anyhow::Result<Vec<String>> {
     for d in oprl_baselines::ANTMAZE_DATASETS {
         match d.find(dir) {
             Some(f) => {
-                eprintln!("pbrl table: {}: {}", d.d4rl, f.path.display());
+                note!("pbrl table: {}: {}", d.d4rl, f.path.display());
                 found.push(d.d4rl.to_string());
             }
-            None => eprintln!(
+            None => note!(
                 "pbrl table: {}: not found (looked for {}); its row is left out",
                 d.d4rl,
                 d.candidates(dir)
@@ -196,7 +196,7 @@ pub(super) fn sweep(
     for t in &args.tasks {
         let task = oprl_baselines::Task::parse(t)?;
         if tasks.contains(&task) {
-            eprintln!("pbrl {command}: task `{t}` is listed twice; it runs once");
+            note!("pbrl {command}: task `{t}` is listed twice; it runs once");
         } else {
             tasks.push(task);
         }
@@ -206,7 +206,7 @@ pub(super) fn sweep(
     let mut unique: Vec<oprl_baselines::MethodConfig> = Vec::new();
     for m in methods {
         match unique.iter().find(|u| u.name == m.name) {
-            Some(u) if *u == m => eprintln!(
+            Some(u) if *u == m => note!(
                 "pbrl {command}: method `{}` is listed twice; it runs once",
                 m.name
             ),
@@ -241,7 +241,7 @@ pub(super) fn sweep(
     for task in spec.tasks.iter().filter(|t| t.needs_simulator()) {
         let t = Instant::now();
         let (data, success) = task.dataset(&settings)?;
-        eprintln!(
+        note!(
             "pbrl {command}: {} dataset ready: {} transitions, success rate {:.0}% ({:.0} s)",
             task.name(),
             data.len(),
@@ -251,7 +251,7 @@ pub(super) fn sweep(
     }
     let started = Instant::now();
     let cells = spec.cells().len();
-    eprintln!(
+    note!(
         "pbrl {command}: {cells} cells ({} methods x {} tasks x {} seeds), scale {}{}, into {}",
         spec.methods.len(),
         spec.tasks.len(),
@@ -265,7 +265,7 @@ pub(super) fn sweep(
         out.display()
     );
     let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
-        eprintln!(
+        note!(
             "  [{}/{}] {:.0}s elapsed, about {:.0}s left",
             p.done,
             p.total,
@@ -285,7 +285,7 @@ pub(super) fn sweep(
     datasets::write_atomic(&out.join("table.md"), table.as_bytes())
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
     say!("{table}");
-    eprintln!(
+    note!(
         "done in {:.0}s; table in {}",
         started.elapsed().as_secs_f64(),
         out.join("table.md").display()
