@@ -385,6 +385,24 @@ pub fn import_unirlhf_labels(
     )
 }
 
+/// The segment length a Uni-RLHF label directory names (`…_len_<n>…` in its `human_label_*`
+/// or `fake_label_*` file name), `None` when the name carries none.
+pub fn unirlhf_segment_length(
+    dir: impl AsRef<Path>,
+    which: UniRlhfLabels,
+) -> Result<Option<usize>> {
+    let prefix = match which {
+        UniRlhfLabels::Human => "human_label_",
+        UniRlhfLabels::Scripted => "fake_label_",
+    };
+    let fl = find_file(dir.as_ref(), |n| n.starts_with(prefix), prefix)?;
+    let name = fl
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(named_segment_length(&name[prefix.len()..]))
+}
+
 /// The `len_<n>` field of a Uni-RLHF file name, when it has one.
 fn named_segment_length(name: &str) -> Option<usize> {
     let rest = &name[name.find("len_")? + 4..];

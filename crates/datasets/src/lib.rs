@@ -61,8 +61,8 @@ pub use formats::{
     HDF5_CHUNK_ROWS,
 };
 pub use interop::{
-    export_pt_labels, export_unirlhf_labels, import_pt_labels, import_unirlhf_labels, ExportReport,
-    FlatIndexing, ImportReport, UniRlhfLabels,
+    export_pt_labels, export_unirlhf_labels, import_pt_labels, import_unirlhf_labels,
+    unirlhf_segment_length, ExportReport, FlatIndexing, ImportReport, UniRlhfLabels,
 };
 pub use journal::LabelJournal;
 pub use pickle::{read_pickle, write_pickle, NdArray, PyValue};

@@ -8,7 +8,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use datasets::{OfflineDataset, PreferenceSet};
+use datasets::{OfflineDataset, PreferenceLabel, PreferenceSet};
 use envs::{evaluate, EvalConfig};
 use offline_rl::{
     train, Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource, TrainHooks, TrainLoopConfig,
@@ -19,10 +19,11 @@ use pref_model::{
 };
 use query_strategy::{
     run_oprl, run_query_loop, selection_diagnostics, DisagreementStrategy, OprideStrategy,
-    OprlSchedule, QueryLoopConfig, QueryStrategy, ScriptedTeacher, SelectionDiagnostics,
-    UniformStrategy,
+    OprlSchedule, QueryLoopConfig, QueryStrategy, RecordedTeacher, ScriptedTeacher,
+    SelectionDiagnostics, Teacher, UniformStrategy,
 };
 
+use crate::antmaze::AntMazeLayout;
 use crate::error::{Error, Result};
 use crate::method::{MethodConfig, QuerySpec, RewardSpec};
 use crate::scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
@@ -48,8 +49,19 @@ pub struct CellSpec {
 
 impl CellSpec {
     /// The settings the cell runs with: its scale's, with its overrides, checked.
+    /// Recorded labels set the segment length unless the overrides name one (PT's 100
+    /// steps, or the length a Uni-RLHF file name states; see [`crate::labels`]).
     pub fn settings(&self) -> Result<ScaleSettings> {
-        self.scale.settings().with(&self.overrides)
+        let mut settings = self.scale.settings().with(&self.overrides)?;
+        if let (Some(source), None) = (&settings.labels, self.overrides.segment_length) {
+            // A label folder missing here (a report read elsewhere) keeps the scale's
+            // length; the import then names the folder.
+            if let Ok(n) = source.segment_length(&self.task.name(), None) {
+                settings.segment_length = n;
+                settings.validate()?;
+            }
+        }
+        Ok(settings)
     }
 
     /// A file-name-safe id, `<method>__<task>__s<seed>`.
@@ -86,6 +98,29 @@ pub struct RewardDiagnostics {
     /// The final model's loss on all labels (absent in results of earlier versions).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_loss: Option<f64>,
+    /// The recorded labels the queries were answered from (absent with the scripted
+    /// teacher).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recorded: Option<RecordedDiagnostics>,
+}
+
+/// What a cell made of its recorded labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedDiagnostics {
+    /// The folder read.
+    pub dir: std::path::PathBuf,
+    /// Queries in the files.
+    pub queries: usize,
+    /// Of them, imported (the rest cross an episode end in the flat order).
+    pub imported: usize,
+    /// Distinct pairs the strategies chose among.
+    pub pairs: usize,
+    /// Pairs recorded twice with different answers (answered as ties).
+    pub conflicting: usize,
+    /// Of the imported labels with a strict preference, the fraction the dataset's own
+    /// reward orders the same way (ties of the reward not counted; `None` when none
+    /// counts): how far the labellers' judgement is from the reward the score measures.
+    pub reward_agreement: Option<f64>,
 }
 
 fn not_recorded() -> f64 {
@@ -219,6 +254,27 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
     let settings = spec.settings()?;
     let task = spec.task;
     let seg = settings.segment_length;
+    let recorded = match &settings.labels {
+        None => None,
+        Some(source) => {
+            if let Some(file) = task.antmaze_file(&settings)? {
+                if let AntMazeLayout::Minari { dir } = &file.layout {
+                    return Err(Error::Config {
+                        config: "labels",
+                        field: "dir",
+                        problem: format!(
+                            "{}: recorded PT / Uni-RLHF labels index the D4RL file of {}; this \
+                             is a Minari dataset, whose episodes were collected anew, so the \
+                             labels' indices do not apply (point --data-dir at the D4RL files)",
+                            dir.display(),
+                            task.name()
+                        ),
+                    });
+                }
+            }
+            Some(source.import(&task.name(), dataset, Some(seg))?)
+        }
+    };
     let mut pool = dataset.windows(seg, settings.stride());
     if let Some(max) = settings.max_pool {
         if pool.len() > max {
@@ -246,7 +302,30 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         dataset.obs_dim(),
         dataset.act_dim(),
     )?;
-    let mut teacher = ScriptedTeacher::default();
+    let (mut teacher, recorded): (Box<dyn Teacher>, Option<RecordedDiagnostics>) = match recorded {
+        None => (Box::new(ScriptedTeacher::default()), None),
+        Some(r) => {
+            let t = RecordedTeacher::new(&r.labels)?;
+            let summary = t.summary();
+            let diagnostics = RecordedDiagnostics {
+                dir: r.dir,
+                queries: r.report.queries,
+                imported: r.report.imported,
+                pairs: summary.pairs,
+                conflicting: summary.conflicting,
+                reward_agreement: reward_agreement(dataset, &r.labels)?,
+            };
+            tracing::info!(
+                task = %task.name(),
+                queries = diagnostics.queries,
+                imported = diagnostics.imported,
+                pairs = diagnostics.pairs,
+                reward_agreement = diagnostics.reward_agreement,
+                "recorded labels"
+            );
+            (Box::new(t), Some(diagnostics))
+        }
+    };
     let mut labels = PreferenceSet::new();
     let loop_config = QueryLoopConfig {
         budget,
@@ -256,6 +335,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
     };
     let mut round_losses = Vec::new();
     let mut run_loop = |strategy: &mut dyn QueryStrategy,
+                        teacher: &mut dyn Teacher,
                         model: &mut TransformerRewardModel,
                         labels: &mut PreferenceSet|
      -> Result<()> {
@@ -263,7 +343,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             dataset,
             &pool,
             strategy,
-            &mut teacher,
+            teacher,
             model,
             labels,
             &loop_config,
@@ -278,12 +358,15 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
     // unweighted candidates), for the selection diagnostics.
     let mut pool_weight_sums: Vec<f64> = pool.iter().map(|s| s.length as f64).collect();
     match queries {
-        QuerySpec::Uniform => {
-            run_loop(&mut UniformStrategy::unweighted(), &mut model, &mut labels)?
-        }
+        QuerySpec::Uniform => run_loop(
+            &mut UniformStrategy::unweighted(),
+            teacher.as_mut(),
+            &mut model,
+            &mut labels,
+        )?,
         QuerySpec::Opride(c) => {
             let mut strategy = OprideStrategy::new(c)?;
-            run_loop(&mut strategy, &mut model, &mut labels)?;
+            run_loop(&mut strategy, teacher.as_mut(), &mut model, &mut labels)?;
             if let Some(sums) = strategy.augmented_weight_sums(&pool) {
                 pool_weight_sums = sums;
             }
@@ -304,7 +387,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
                 dataset,
                 &pool,
                 &mut model,
-                &mut ScriptedTeacher::default(),
+                teacher.as_mut(),
                 &mut labels,
                 &schedule,
             )?;
@@ -337,6 +420,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         pair_accuracy,
         round_losses,
         label_loss: Some(label_loss),
+        recorded,
     };
     let selection = selection_diagnostics(&labels, pool.len(), &pool_weight_sums);
     Ok(LearnedReward {
@@ -346,6 +430,27 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         labels,
         relabel_seconds,
     })
+}
+
+/// Of `labels` with a strict preference, the fraction whose order the dataset's reward
+/// shares (pairs the reward ties left out); `None` when none counts or there is no reward.
+fn reward_agreement(dataset: &OfflineDataset, labels: &PreferenceSet) -> Result<Option<f64>> {
+    if dataset.columns().rewards.is_none() {
+        return Ok(None);
+    }
+    let (mut agree, mut counted) = (0usize, 0usize);
+    for r in labels.records() {
+        let truth = ScriptedTeacher::default().label_for(
+            dataset.true_return(&r.first, "the reward agreement")?,
+            dataset.true_return(&r.second, "the reward agreement")?,
+        );
+        if r.label == PreferenceLabel::Tie || truth == PreferenceLabel::Tie {
+            continue;
+        }
+        counted += 1;
+        agree += usize::from(truth == r.label);
+    }
+    Ok((counted > 0).then(|| agree as f64 / counted as f64))
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {

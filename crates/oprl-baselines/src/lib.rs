@@ -28,6 +28,7 @@ pub mod cell;
 pub mod cells;
 pub mod chain;
 pub mod error;
+pub mod labels;
 pub mod method;
 pub mod scale;
 pub mod seeds {
@@ -49,6 +50,7 @@ pub use chain::{
     ChainResults, ChainStrategy, Comparison, FigureResults, Panel,
 };
 pub use error::{Error, Result};
+pub use labels::{LabelFormat, LabelSource, RecordedLabels, PT_SEGMENT_LENGTH};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
 pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};

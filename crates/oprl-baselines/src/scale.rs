@@ -11,6 +11,7 @@ use pref_model::TransformerConfig;
 use query_strategy::RetrainSchedule;
 
 use crate::error::{Error, Result};
+use crate::labels::LabelSource;
 
 /// A protocol's scale: the paper's, or one that fits a 2-core CPU (always printed with it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
@@ -94,6 +95,10 @@ pub struct ScaleSettings {
     /// unset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub data_dir: Option<std::path::PathBuf>,
+    /// Recorded human labels that answer the queries instead of the scripted teacher (see
+    /// [`crate::labels`]); the segment length is then the labels'. Omitted when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub labels: Option<LabelSource>,
 }
 
 impl ScaleSettings {
@@ -125,6 +130,9 @@ impl ScaleSettings {
             relabel,
             precision
         );
+        if let Some(l) = &o.labels {
+            self.labels = Some(l.clone());
+        }
         if let Some(d) = &o.data_dir {
             self.data_dir = Some(d.clone());
         }
@@ -264,6 +272,9 @@ pub struct SettingsOverride {
     /// Where user datasets (AntMaze) are read from.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub data_dir: Option<std::path::PathBuf>,
+    /// Recorded human labels as the teacher.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub labels: Option<LabelSource>,
 }
 
 impl SettingsOverride {
@@ -333,6 +344,7 @@ impl Scale {
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
                 data_dir: None,
+                labels: None,
             },
             // The differences from `cpu`, field by field.
             Scale::CpuV1 => ScaleSettings {
@@ -388,6 +400,7 @@ impl Scale {
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
                 data_dir: None,
+                labels: None,
             },
         }
     }

@@ -69,6 +69,7 @@ fn table_2_runs_on_d4rl_and_minari_antmaze_files() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let written: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let minari_root = tmp.path().join("minari");
 
     // Both layouts are found where the help says, and read with their widths.
@@ -105,7 +106,10 @@ fn table_2_runs_on_d4rl_and_minari_antmaze_files() {
     );
     assert_eq!(env.reset(0).unwrap().len(), 31);
 
-    for (dir, name) in [(tmp.path().to_path_buf(), "d4rl"), (minari_root, "minari")] {
+    for (dir, name) in [
+        (tmp.path().to_path_buf(), "d4rl"),
+        (minari_root.clone(), "minari"),
+    ] {
         let out = tmp.path().join(format!("table-{name}"));
         let o = table2(&dir, &out);
         let stderr = String::from_utf8_lossy(&o.stderr);
@@ -135,6 +139,173 @@ fn table_2_runs_on_d4rl_and_minari_antmaze_files() {
             assert_eq!(r["spec"]["task"], "antmaze-umaze-v2");
         }
     }
+    recorded_labels_answer_the_queries(tmp.path(), &minari_root, &written["d4rl"]["labels"]);
+}
+
+/// A recorded query: the two segments' `(episode, start)` and the label.
+type Recorded = ((u64, u64), (u64, u64), &'static str);
+
+/// The flat-order labels the script wrote, as `(first, second) -> label` over segments
+/// `(episode, start)` of the D4RL file (60-step episodes; the reader drops each timeout
+/// step as `d4rl.qlearning_dataset` does, so row `r` of the flat order is step `r % 60` of
+/// episode `r / 60`).
+fn expected_labels(written: &serde_json::Value) -> Vec<Recorded> {
+    let flat: Vec<u64> = serde_json::from_value(written["flat"].clone()).unwrap();
+    let col = |k: &str| -> Vec<u64> { serde_json::from_value(written[k].clone()).unwrap() };
+    let (first, second, labels) = (col("first"), col("second"), col("labels"));
+    let seg = |q: u64| (flat[q as usize] / 60, flat[q as usize] % 60);
+    (0..11) // the 12th straddles an episode end
+        .map(|i| {
+            let label = if labels[i] == 0 { "first" } else { "second" };
+            (seg(first[i]), seg(second[i]), label)
+        })
+        .collect()
+}
+
+fn recorded_labels_answer_the_queries(dir: &Path, minari_root: &Path, written: &serde_json::Value) {
+    let expected = expected_labels(written);
+    let check_cell = |cell: &Path, queries: usize| {
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(cell.join("result.json")).unwrap())
+                .unwrap();
+        let rec = &r["reward"]["recorded"];
+        assert_eq!(
+            (
+                rec["queries"].as_u64(),
+                rec["imported"].as_u64(),
+                rec["pairs"].as_u64()
+            ),
+            (Some(12), Some(11), Some(11)),
+            "{rec}"
+        );
+        // The scripted script labelled by the reward: the labels agree with it.
+        assert_eq!(rec["reward_agreement"].as_f64(), Some(1.0), "{rec}");
+        assert_eq!(r["settings"]["segment_length"], 20);
+        let labels: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(cell.join("labels.json")).unwrap())
+                .unwrap();
+        let labels = labels["labels"].as_array().unwrap();
+        assert_eq!(labels.len(), queries, "{}", cell.display());
+        for l in labels {
+            let seg = |k: &str| {
+                (
+                    l[k]["episode"].as_u64().unwrap(),
+                    l[k]["start"].as_u64().unwrap(),
+                )
+            };
+            let (a, b, label) = (seg("first"), seg("second"), l["label"].as_str().unwrap());
+            let hit = expected
+                .iter()
+                .find(|e| (e.0, e.1) == (a, b) || (e.0, e.1) == (b, a));
+            let (ea, _, el) = hit.unwrap_or_else(|| panic!("{a:?} vs {b:?} was never recorded"));
+            let flip = |x: &str| if x == "first" { "second" } else { "first" };
+            assert_eq!(label, if *ea == a { *el } else { flip(el) }, "{l}");
+            assert!(
+                l["teacher"].as_str().unwrap().starts_with("imported:"),
+                "{l}"
+            );
+            assert_eq!(l["segment_length"], 20);
+        }
+    };
+    // Table 2 with PT's files: every learned column chose its 10 among the 11 pairs.
+    let out = dir.join("table-pt");
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args([
+            "table",
+            "2",
+            "--scale",
+            "tiny",
+            "--seeds",
+            "1",
+            "--eval-episodes",
+            "2",
+        ])
+        .args(["--segment-length", "20", "--data-dir"])
+        .arg(dir)
+        .arg("--labels")
+        .arg(format!("pt:{}", dir.join("human_label").display()))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("antmaze-umaze-diverse-v2: not found"),
+        "{stderr}"
+    );
+    for method in ["oprl", "pt", "pt-pds", "opride", "opride-centred-bernoulli"] {
+        check_cell(
+            &out.join(format!("cells/{method}__antmaze-umaze-v2__s0")),
+            10,
+        );
+    }
+    // Uni-RLHF's files: the segment length comes from their names (`len_20`).
+    let runs = dir.join("runs");
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args([
+            "run",
+            "--method",
+            "opride",
+            "--task",
+            "antmaze-umaze-v2",
+            "--scale",
+            "tiny",
+        ])
+        .args(["--eval-episodes", "2", "--data-dir"])
+        .arg(dir)
+        .arg("--labels")
+        .arg(format!("unirlhf:{}", dir.join("unirlhf").display()))
+        .arg("--out")
+        .arg(&runs)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    check_cell(&runs.join("opride__antmaze-umaze-v2__s0"), 10);
+    // A length the file names contradict, and Minari's re-collected data, are refused.
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args([
+            "run",
+            "--method",
+            "pt",
+            "--task",
+            "antmaze-umaze-v2",
+            "--scale",
+            "tiny",
+        ])
+        .args(["--segment-length", "30", "--data-dir"])
+        .arg(dir)
+        .arg("--labels")
+        .arg(format!("unirlhf:{}", dir.join("unirlhf").display()))
+        .arg("--out")
+        .arg(&runs)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("len_20"), "{stderr}");
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args([
+            "run",
+            "--method",
+            "pt",
+            "--task",
+            "antmaze-umaze-v2",
+            "--scale",
+            "tiny",
+        ])
+        .args(["--segment-length", "20", "--data-dir"])
+        .arg(minari_root)
+        .arg("--labels")
+        .arg(format!("pt:{}", dir.join("human_label").display()))
+        .arg("--out")
+        .arg(dir.join("runs-minari"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("Minari dataset"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -71,6 +71,22 @@ impl Default for DisagreementStrategy {
     }
 }
 
+impl DisagreementStrategy {
+    /// The disagreement of the ensemble's members about each pair.
+    fn scores(&self, ctx: &QueryContext<'_>, pairs: &[PreferencePair]) -> Result<Vec<f64>> {
+        let ensemble = ctx.model.and_then(|m| m.as_ensemble()).ok_or_else(|| {
+            Error::Pool("disagreement selection needs an ensemble reward model".into())
+        })?;
+        let probs = member_preference_probabilities(ensemble, ctx.dataset, pairs)?;
+        Ok((0..pairs.len())
+            .map(|k| {
+                self.measure
+                    .score(&probs.iter().map(|m| m[k]).collect::<Vec<_>>())
+            })
+            .collect())
+    }
+}
+
 impl QueryStrategy for DisagreementStrategy {
     fn name(&self) -> String {
         match self.measure {
@@ -81,6 +97,14 @@ impl QueryStrategy for DisagreementStrategy {
 
     fn last_score(&self) -> Option<f64> {
         self.last_score
+    }
+
+    fn score_pairs(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        pairs: &[PreferencePair],
+    ) -> Result<Option<Vec<f64>>> {
+        self.scores(ctx, pairs).map(Some)
     }
 
     fn select(
@@ -96,9 +120,6 @@ impl QueryStrategy for DisagreementStrategy {
                 self.candidates
             )));
         }
-        let ensemble = ctx.model.and_then(|m| m.as_ensemble()).ok_or_else(|| {
-            Error::Pool("disagreement selection needs an ensemble reward model".into())
-        })?;
         let item = |s, rng: &mut StdRng| -> Result<WeightedSegment> {
             if self.scheme.is_unweighted() {
                 Ok(WeightedSegment::unweighted(s))
@@ -130,13 +151,7 @@ impl QueryStrategy for DisagreementStrategy {
         if pairs.is_empty() {
             return Ok(None);
         }
-        let probs = member_preference_probabilities(ensemble, ctx.dataset, &pairs)?;
-        let scores: Vec<f64> = (0..pairs.len())
-            .map(|k| {
-                self.measure
-                    .score(&probs.iter().map(|m| m[k]).collect::<Vec<_>>())
-            })
-            .collect();
+        let scores = self.scores(ctx, &pairs)?;
         let best = (0..pairs.len())
             .max_by(|&a, &b| scores[a].total_cmp(&scores[b]))
             .unwrap_or(0);

@@ -10,7 +10,8 @@
 //!   and VD modules, each switchable) and [`PairwiseExploration`] (Algorithm 2 on linear
 //!   MDPs);
 //! - [`Teacher`] implementations beyond the script: the B-Pref [`SimulatedTeacher`]s and the
-//!   [`HumanTeacher`] in the terminal;
+//!   [`HumanTeacher`] in the terminal, and the [`RecordedTeacher`] replaying human labels
+//!   recorded before the run (strategies then choose among its pairs: [`choose`]);
 //! - [`run_query_loop`]: select → ask → record → retrain, with budget accounting, and
 //!   [`run_query_loop_journaled`], which puts every answer on disk as it is given.
 //!
@@ -47,6 +48,7 @@ pub mod human;
 pub mod opride;
 pub mod oprl;
 pub mod query_loop;
+pub mod recorded;
 pub mod simulated;
 pub mod strategy;
 pub mod teacher;
@@ -58,16 +60,17 @@ pub use error::{Error, Result};
 pub use exploration::{ExplorationChoice, ExplorationConfig, PairwiseExploration};
 pub use human::HumanTeacher;
 pub use opride::{
-    selection_values, value_difference_select, OprideConfig, OprideStrategy, RandomWeights,
-    VdChoice, VdForm,
+    pair_value_difference, selection_values, value_difference_select, OprideConfig, OprideStrategy,
+    RandomWeights, VdChoice, VdForm,
 };
 pub use oprl::{run_oprl, OprlSchedule};
 pub use query_loop::{
     run_query_loop, run_query_loop_journaled, QueryLoopConfig, QueryLoopSummary, QueryRound,
     RetrainSchedule,
 };
+pub use recorded::{RecordedSummary, RecordedTeacher};
 pub use simulated::SimulatedTeacher;
-pub use strategy::{already_asked, QueryContext, QueryStrategy, UniformStrategy};
+pub use strategy::{already_asked, choose, QueryContext, QueryStrategy, UniformStrategy};
 pub use teacher::{Answer, ScriptedTeacher, Teacher};
 pub use weights::WeightScheme;
 
@@ -77,3 +80,5 @@ mod tests;
 mod tests_journal;
 #[cfg(test)]
 mod tests_opride;
+#[cfg(test)]
+mod tests_recorded;

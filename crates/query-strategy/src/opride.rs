@@ -116,6 +116,20 @@ pub fn value_difference_select(
     best
 }
 
+/// VD's score of one given item pair `(a, b)`: the largest `|key_ij(a) − key_ij(b)|` over
+/// member pairs, the quantity [`value_difference_select`] maximises over all pairs (how
+/// OPRIDE ranks a fixed list of recorded pairs).
+pub fn pair_value_difference(values: &[Vec<f64>], form: VdForm, a: usize, b: usize) -> f64 {
+    let m = values.len();
+    if m == 1 {
+        return (key(values, form, 0, 0, a) - key(values, form, 0, 0, b)).abs();
+    }
+    (0..m)
+        .flat_map(|i| ((i + 1)..m).map(move |j| (i, j)))
+        .map(|(i, j)| (key(values, form, i, j, a) - key(values, form, i, j, b)).abs())
+        .fold(0.0, f64::max)
+}
+
 /// The selection values `Ṽ_i(x) = Σ_h w_h r̃_i(s_h, a_h)` of every member `i` and pool item
 /// `x`, from the members' per-step rewards of the base segments (`members[i]` laid out
 /// `[bases, steps]`, as [`pref_model::EnsembleRewardModel::member_step_rewards`] returns
@@ -266,6 +280,8 @@ pub struct OprideStrategy {
     augmented: Option<Vec<(usize, Option<Vec<f32>>)>>,
     /// The last round's choice (for logging).
     last: Option<VdChoice>,
+    /// Whether the note that RW does not apply to recorded pairs was logged.
+    warned_recorded: bool,
 }
 
 impl OprideStrategy {
@@ -297,6 +313,7 @@ impl OprideStrategy {
             config,
             augmented: None,
             last: None,
+            warned_recorded: false,
         })
     }
 
@@ -363,6 +380,32 @@ impl OprideStrategy {
         }
     }
 
+    /// Members' selection values of `segments` (the distinct base segments, gathered once)
+    /// for `items` (index into `segments`, weights), with OB and centring as configured.
+    fn values_of(
+        &self,
+        ctx: &QueryContext<'_>,
+        segments: &[Segment],
+        items: &[(usize, Option<Vec<f32>>)],
+    ) -> Result<Vec<Vec<f64>>> {
+        let ensemble = ctx.model.and_then(|m| m.as_ensemble()).ok_or_else(|| {
+            Error::Pool("value-difference selection needs an ensemble reward model".into())
+        })?;
+        let bases: Vec<WeightedSegment> = segments.iter().map(|&s| s.into()).collect();
+        let batch = SegmentBatch::gather(ctx.dataset, &bases)?;
+        let members = ensemble.member_step_rewards(&batch)?;
+        let rows: Vec<usize> = items.iter().map(|x| x.0).collect();
+        Ok(selection_values(
+            members,
+            batch.steps,
+            &rows,
+            items,
+            segments,
+            self.config.optimism,
+            self.config.centred,
+        ))
+    }
+
     fn item(pool: &[Segment], x: &(usize, Option<Vec<f32>>)) -> WeightedSegment {
         WeightedSegment {
             segment: pool[x.0],
@@ -404,6 +447,48 @@ impl QueryStrategy for OprideStrategy {
         self.last.map(|c| c.score)
     }
 
+    /// VD's score of each recorded pair as it was recorded: RW does not apply (a recorded
+    /// label answers the comparison that was asked, not a reweighted one), OB and centring
+    /// do. Without VD the choice is uniform.
+    fn score_pairs(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        pairs: &[PreferencePair],
+    ) -> Result<Option<Vec<f64>>> {
+        let Some(form) = self.config.value_difference else {
+            return Ok(None);
+        };
+        if self.config.random_weights.is_some() && !self.warned_recorded {
+            tracing::warn!(
+                "OPRIDE on recorded labels: RW is not applied (the labels answer the \
+                 comparisons that were recorded); OB and VD choose among the recorded pairs"
+            );
+            self.warned_recorded = true;
+        }
+        let mut segments: Vec<Segment> = pairs
+            .iter()
+            .flat_map(|p| [p.first.segment, p.second.segment])
+            .collect();
+        segments.sort_unstable();
+        segments.dedup();
+        let index = |s: &Segment| segments.binary_search(s).unwrap_or(0);
+        let items: Vec<(usize, Option<Vec<f32>>)> = pairs
+            .iter()
+            .flat_map(|p| {
+                [
+                    (index(&p.first.segment), p.first.weights.clone()),
+                    (index(&p.second.segment), p.second.weights.clone()),
+                ]
+            })
+            .collect();
+        let values = self.values_of(ctx, &segments, &items)?;
+        Ok(Some(
+            (0..pairs.len())
+                .map(|k| pair_value_difference(&values, form, 2 * k, 2 * k + 1))
+                .collect(),
+        ))
+    }
+
     fn select(
         &mut self,
         ctx: &QueryContext<'_>,
@@ -433,29 +518,16 @@ impl QueryStrategy for OprideStrategy {
             }
             return Ok(None);
         };
-        let ensemble = ctx.model.and_then(|m| m.as_ensemble()).ok_or_else(|| {
-            Error::Pool("value-difference selection needs an ensemble reward model".into())
-        })?;
         // Reward inference once per base segment used by the pool.
         let mut bases: Vec<usize> = aug.iter().map(|x| x.0).collect();
         bases.sort_unstable();
         bases.dedup();
-        let items: Vec<WeightedSegment> = bases.iter().map(|&b| pool[b].into()).collect();
-        let batch = SegmentBatch::gather(ctx.dataset, &items)?;
-        let members = ensemble.member_step_rewards(&batch)?;
-        let rows: Vec<usize> = aug
+        let segments: Vec<Segment> = bases.iter().map(|&b| pool[b]).collect();
+        let items: Vec<(usize, Option<Vec<f32>>)> = aug
             .iter()
-            .map(|(b, _)| bases.binary_search(b).unwrap_or(0))
+            .map(|(b, w)| (bases.binary_search(b).unwrap_or(0), w.clone()))
             .collect();
-        let values = selection_values(
-            members,
-            batch.steps,
-            &rows,
-            aug,
-            pool,
-            self.config.optimism,
-            self.config.centred,
-        );
+        let values = self.values_of(ctx, &segments, &items)?;
         let choice = value_difference_select(&values, form, |a, b| {
             let p = pair_of(a, b);
             p.first == p.second || already_asked(ctx.asked, &p)

@@ -145,7 +145,8 @@ impl Run {
             asked: &self.asked,
             model,
         };
-        let Some(pair) = strategy.select(&ctx, &mut self.rng)? else {
+        let Some((pair, _)) = crate::strategy::choose(strategy, &ctx, teacher, &mut self.rng)?
+        else {
             self.summary.exhausted = true;
             return Ok(false);
         };

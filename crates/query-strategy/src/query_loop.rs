@@ -185,7 +185,8 @@ where
             asked: &asked,
             model: Some(&*model),
         };
-        let Some(pair) = strategy.select(&ctx, &mut rng)? else {
+        let Some((pair, score)) = crate::strategy::choose(strategy, &ctx, teacher, &mut rng)?
+        else {
             summary.exhausted = true;
             tracing::info!(round, strategy = %strategy_name, "candidate pairs exhausted");
             break;
@@ -223,7 +224,7 @@ where
             round,
             first = %pair.first.segment,
             second = %pair.second.segment,
-            score = strategy.last_score(),
+            score,
             ?answer,
             accuracy = fit.as_ref().map(|f| f.accuracy),
             loss = fit.as_ref().map(|f| f.loss),

@@ -7,6 +7,7 @@ use datasets::{OfflineDataset, PreferencePair, PreferenceSet, Segment, WeightedS
 use pref_model::RewardModel;
 
 use crate::error::{Error, Result};
+use crate::teacher::Teacher;
 use crate::weights::WeightScheme;
 
 /// What a strategy sees when it chooses.
@@ -39,6 +40,68 @@ pub trait QueryStrategy {
     /// disagreement, Eq. 9), for the round's log; `None` for strategies without one.
     fn last_score(&self) -> Option<f64> {
         None
+    }
+
+    /// Scores of `pairs` under the strategy's criterion, higher asked first, or `None` for a
+    /// strategy that draws uniformly. This is how a strategy chooses when only a fixed list
+    /// of pairs can be answered (a [`crate::RecordedTeacher`] replaying human labels): see
+    /// [`choose`]. The default refuses, so that a strategy whose criterion is not defined on
+    /// a given list is never silently replaced by uniform draws.
+    fn score_pairs(
+        &mut self,
+        ctx: &QueryContext<'_>,
+        pairs: &[PreferencePair],
+    ) -> Result<Option<Vec<f64>>> {
+        let _ = (ctx, pairs);
+        Err(Error::Pool(format!(
+            "the `{}` strategy cannot choose among recorded pairs",
+            self.name()
+        )))
+    }
+}
+
+/// The next query and its score: `strategy.select` over the pool, or, when the teacher can
+/// answer only certain pairs ([`Teacher::answerable`]), the best of those not yet asked under
+/// the strategy's [`QueryStrategy::score_pairs`] (ties to the earliest; uniform when the
+/// strategy has no criterion). `None` when no pair is left. Both query loops choose here.
+pub fn choose(
+    strategy: &mut dyn QueryStrategy,
+    ctx: &QueryContext<'_>,
+    teacher: &dyn Teacher,
+    rng: &mut StdRng,
+) -> Result<Option<(PreferencePair, Option<f64>)>> {
+    let Some(answerable) = teacher.answerable() else {
+        let pair = strategy.select(ctx, rng)?;
+        return Ok(pair.map(|p| (p, strategy.last_score())));
+    };
+    let mut remaining: Vec<PreferencePair> = answerable
+        .iter()
+        .filter(|p| !already_asked(ctx.asked, p))
+        .cloned()
+        .collect();
+    if remaining.is_empty() {
+        return Ok(None);
+    }
+    match strategy.score_pairs(ctx, &remaining)? {
+        None => {
+            let k = rng.random_range(0..remaining.len());
+            Ok(Some((remaining.swap_remove(k), None)))
+        }
+        Some(scores) => {
+            if scores.len() != remaining.len() {
+                return Err(Error::Pool(format!(
+                    "`{}` scored {} of {} recorded pairs",
+                    strategy.name(),
+                    scores.len(),
+                    remaining.len()
+                )));
+            }
+            let best = (0..scores.len())
+                .rev()
+                .max_by(|&a, &b| scores[a].total_cmp(&scores[b]))
+                .unwrap_or(0);
+            Ok(Some((remaining.swap_remove(best), Some(scores[best]))))
+        }
     }
 }
 
@@ -117,6 +180,14 @@ impl QueryStrategy for UniformStrategy {
         } else {
             format!("uniform-weighted:{}", self.scheme)
         }
+    }
+
+    fn score_pairs(
+        &mut self,
+        _ctx: &QueryContext<'_>,
+        _pairs: &[PreferencePair],
+    ) -> Result<Option<Vec<f64>>> {
+        Ok(None)
     }
 
     fn select(

@@ -29,6 +29,13 @@ pub trait Teacher {
         pair: &PreferencePair,
         rng: &mut StdRng,
     ) -> Result<Answer>;
+
+    /// The only pairs this teacher can answer, when it cannot answer any pair (a
+    /// [`crate::RecordedTeacher`] replaying a label file); strategies then choose among them
+    /// ([`crate::choose`]). `None` (the default): any pair of the pool.
+    fn answerable(&self) -> Option<&[PreferencePair]> {
+        None
+    }
 }
 
 /// The scripted oracle: compares the items' weighted true returns `Σ_h w_h r_h`; a tie when

@@ -111,6 +111,7 @@ pub fn compare(
                 pair_accuracy: 0.0,
                 round_losses: Vec::new(),
                 label_loss: None,
+                recorded: None,
             });
             Ok((reward, Some(cell.score)))
         } else {

@@ -55,6 +55,17 @@ pub struct SettingsArgs {
     /// or a Minari datasets root holding `D4RL/antmaze/umaze-v1` … (`~/.minari/datasets`).
     #[arg(long, value_name = "DIR")]
     pub data_dir: Option<PathBuf>,
+    /// Answer the queries from recorded human labels instead of the scripted teacher:
+    /// `pt:DIR` (the Preference Transformer's `human_label/`, one folder per dataset,
+    /// 100-step segments) or `unirlhf:DIR` (Uni-RLHF's `<dataset>_human_labels/` folders,
+    /// the segment length their file names state). The strategies choose among the
+    /// recorded pairs; the labels index the D4RL files.
+    #[arg(long, value_name = "FORMAT:DIR", value_parser = parse_labels)]
+    pub labels: Option<oprl_baselines::LabelSource>,
+}
+
+fn parse_labels(s: &str) -> Result<oprl_baselines::LabelSource, String> {
+    oprl_baselines::LabelSource::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_relabel(s: &str) -> Result<oprl_baselines::RelabelMode, String> {
@@ -105,6 +116,12 @@ impl SettingsArgs {
                 dir.display()
             );
             o.data_dir = Some(abs);
+        }
+        if let Some(source) = &self.labels {
+            o.labels = Some(
+                oprl_baselines::labels::absolute(source)
+                    .with_context(|| format!("--labels {source}"))?,
+            );
         }
         Ok(o)
     }

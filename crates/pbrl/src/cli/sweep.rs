@@ -128,7 +128,8 @@ fn names(tasks: &[&str]) -> Vec<String> {
 /// Table 2's tasks: the AntMaze datasets found under `--data-dir` (what is missing is said,
 /// with where it was looked for; none found is an error).
 fn antmaze_tasks(settings: &SettingsArgs) -> anyhow::Result<Vec<String>> {
-    let Some(dir) = &settings.data_dir else {
+    let overrides = settings.overrides()?;
+    let Some(dir) = &overrides.data_dir else {
         anyhow::bail!(
             "table 2 runs on the D4RL AntMaze datasets you have: name their directory with \
              --data-dir DIR (D4RL files such as antmaze-umaze-v2.hdf5, or a Minari datasets \
@@ -139,10 +140,17 @@ fn antmaze_tasks(settings: &SettingsArgs) -> anyhow::Result<Vec<String>> {
     let mut found = Vec::new();
     for d in oprl_baselines::ANTMAZE_DATASETS {
         match d.find(dir) {
-            Some(f) => {
-                note!("pbrl table: {}: {}", d.d4rl, f.path.display());
-                found.push(d.d4rl.to_string());
-            }
+            Some(f) => match &overrides.labels {
+                Some(labels) if !labels.has(d.d4rl) => note!(
+                    "pbrl table: {}: no recorded labels (looked for {}); its row is left out",
+                    d.d4rl,
+                    labels.folder(d.d4rl).display()
+                ),
+                _ => {
+                    note!("pbrl table: {}: {}", d.d4rl, f.path.display());
+                    found.push(d.d4rl.to_string());
+                }
+            },
             None => note!(
                 "pbrl table: {}: not found (looked for {}); its row is left out",
                 d.d4rl,
@@ -156,8 +164,13 @@ fn antmaze_tasks(settings: &SettingsArgs) -> anyhow::Result<Vec<String>> {
     }
     anyhow::ensure!(
         !found.is_empty(),
-        "--data-dir {}: none of Table 2's six AntMaze datasets is there (see above)",
-        dir.display()
+        "--data-dir {}: none of Table 2's six AntMaze datasets is there{} (see above)",
+        dir.display(),
+        if overrides.labels.is_some() {
+            " with its recorded labels"
+        } else {
+            ""
+        }
     );
     Ok(found)
 }

@@ -7,6 +7,12 @@ scripted teacher's labels are not all ties) and writes them in both layouts Tabl
                                                 the ant's 27 values), bool terminals/timeouts,
                                                 no next_observations
   argv[1]/minari/D4RL/antmaze/umaze-v1/         Minari's own DataCollector
+  argv[1]/human_label/antmaze-umaze-v2/         labels in the Preference Transformer's files
+  argv[1]/unirlhf/antmaze-umaze-v2_human_labels/ the same labels in Uni-RLHF's files
+
+The labels index d4rl.qlearning_dataset's flat order of the D4RL file (each timeout step and
+the last step dropped), as both tools do: 12 queries of 20-step segments answered by the
+reward, the last one straddling an episode end (which cannot be imported).
 
 argv[2]: the maze map as JSON (pbrl's), argv[3]: D4RL's origin in the environment's frame.
 Prints JSON: rows and reward sums of each layout."""
@@ -52,6 +58,49 @@ with h5py.File(path, "w") as f:
     f["terminals"] = np.asarray(term_l, bool)
     f["timeouts"] = np.asarray(tout_l, bool)
 d4rl = {"rows": len(rew_l), "reward_sum": float(np.sum(rew_l)), "obs_dim": len(obs_l[0])}
+
+# Labels over the flat order of d4rl.qlearning_dataset (terminate_on_end=False).
+import pickle  # noqa: E402
+
+flat = [i for i in range(len(rew_l) - 1) if not tout_l[i]]
+episode = np.cumsum([0] + tout_l[:-1])  # episode of every raw row
+LEN, rng = 20, np.random.default_rng(0)
+
+
+def inside(q):  # the segment at flat start q lies in one episode, consecutive rows
+    rows = flat[q:q + LEN]
+    return len(rows) == LEN and rows[-1] - rows[0] == LEN - 1 and episode[rows[0]] == episode[rows[-1]]
+
+
+starts = [q for q in range(len(flat)) if inside(q)]
+first, second = [], []
+while len(first) < 11:
+    a, b = rng.choice(starts, 2, replace=False)
+    if (a, b) not in zip(first, second):
+        first.append(int(a)), second.append(int(b))
+crossing = next(q for q in range(len(flat) - LEN) if not inside(q))
+first.append(crossing), second.append(starts[0])
+ret = lambda q: float(sum(rew_l[r] for r in flat[q:q + LEN]))  # noqa: E731
+labels = [0 if ret(a) > ret(b) else 1 for a, b in zip(first, second)]
+
+
+def dump(path, value):
+    with open(path, "wb") as f:
+        pickle.dump(value, f)
+
+
+pt = os.path.join(out, "human_label", "antmaze-umaze-v2")
+os.makedirs(pt)
+dump(os.path.join(pt, "indices_num12"), np.asarray(first))
+dump(os.path.join(pt, "indices_2_num12"), np.asarray(second))
+dump(os.path.join(pt, "label_human"), np.asarray(labels))
+uni = os.path.join(out, "unirlhf", "antmaze-umaze-v2_human_labels")
+os.makedirs(uni)
+suffix = f"domain_antmaze_env_antmaze-umaze-v2_num_12_len_{LEN}_0a1b"
+dump(os.path.join(uni, f"human_label_{suffix}"), np.asarray(labels))
+dump(os.path.join(uni, f"indices_1_{suffix}"), np.asarray(first))
+dump(os.path.join(uni, f"indices_2_{suffix}"), np.asarray(second))
+d4rl["labels"] = {"first": first, "second": second, "labels": labels, "flat": flat}
 
 # Minari layout, through Minari's own writer.
 env = DataCollector(make(), record_infos=False)
