@@ -8,7 +8,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use datasets::{OfflineDataset, PreferenceLabel, PreferenceSet};
+use datasets::{LabelJournal, OfflineDataset, PreferenceLabel, PreferenceSet};
 use envs::{evaluate, EvalConfig};
 use offline_rl::{
     train, Iql, IqlConfig, IqlData, OfflineAlgorithm, RewardSource, TrainHooks, TrainLoopConfig,
@@ -18,8 +18,8 @@ use pref_model::{
     RelabelWindow, TrainConfig, TransformerRewardModel,
 };
 use query_strategy::{
-    run_oprl, run_query_loop, selection_diagnostics, DisagreementStrategy, OprideStrategy,
-    OprlSchedule, QueryLoopConfig, QueryStrategy, RecordedTeacher, ScriptedTeacher,
+    run_oprl, run_query_loop_journaled, selection_diagnostics, DisagreementStrategy,
+    OprideStrategy, OprlSchedule, QueryLoopConfig, QueryStrategy, RecordedTeacher, ScriptedTeacher,
     SelectionDiagnostics, Teacher, UniformStrategy,
 };
 
@@ -238,6 +238,29 @@ impl TrainHooks<Iql> for CurveHook<'_> {
 /// method names, then relabelling and diagnostics. This is the reward half of
 /// [`run_cell`], callable alone (the ablation examples compare rewards this way).
 pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<LearnedReward> {
+    learn_reward_with(spec, dataset, None)
+}
+
+/// A teacher of the caller's (a person, through a web page or the terminal) answering a
+/// cell's queries, every answer journalled; `labels` are those the journal already held
+/// (a resumed session asks only the rest of the budget).
+pub struct LabelSession<'a> {
+    /// Who answers.
+    pub teacher: &'a mut dyn Teacher,
+    /// Where every answer is synced before the model refits.
+    pub journal: &'a mut LabelJournal,
+    /// The answers given before (from [`LabelJournal::open`]).
+    pub labels: PreferenceSet,
+}
+
+/// [`learn_reward`] with the queries answered by `session`'s teacher instead of the scripted
+/// one (or the settings' recorded labels). The query-loop methods only: OPRL's schedule
+/// trains members on labels of their own and cannot resume from a journal.
+pub fn learn_reward_with(
+    spec: &CellSpec,
+    dataset: &OfflineDataset,
+    session: Option<LabelSession<'_>>,
+) -> Result<LearnedReward> {
     let RewardSpec::Learned {
         members,
         queries,
@@ -302,7 +325,23 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
         dataset.obs_dim(),
         dataset.act_dim(),
     )?;
-    let (mut teacher, recorded): (Box<dyn Teacher>, Option<RecordedDiagnostics>) = match recorded {
+    if session.is_some() && (recorded.is_some() || matches!(queries, QuerySpec::Oprl { .. })) {
+        return Err(Error::Config {
+            config: "labels",
+            field: "teacher",
+            problem: format!(
+                "{} cannot be labelled in a session: {}",
+                spec.method.name,
+                if recorded.is_some() {
+                    "the settings already answer from recorded labels"
+                } else {
+                    "OPRL's schedule trains members on labels of their own and cannot resume \
+                     from a journal; choose a query-loop method (pt, pt-ob-vd, opride, …)"
+                }
+            ),
+        });
+    }
+    let (mut owned, recorded): (Box<dyn Teacher>, Option<RecordedDiagnostics>) = match recorded {
         None => (Box::new(ScriptedTeacher::default()), None),
         Some(r) => {
             let t = RecordedTeacher::new(&r.labels)?;
@@ -326,7 +365,10 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
             (Box::new(t), Some(diagnostics))
         }
     };
-    let mut labels = PreferenceSet::new();
+    let (teacher, mut journal, mut labels): (&mut dyn Teacher, _, _) = match session {
+        Some(s) => (s.teacher, Some(s.journal), s.labels),
+        None => (owned.as_mut(), None, PreferenceSet::new()),
+    };
     let loop_config = QueryLoopConfig {
         budget,
         seed: derive(spec.seed, 2),
@@ -339,13 +381,14 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
                         model: &mut TransformerRewardModel,
                         labels: &mut PreferenceSet|
      -> Result<()> {
-        run_query_loop(
+        run_query_loop_journaled(
             dataset,
             &pool,
             strategy,
             teacher,
             model,
             labels,
+            journal.as_deref_mut(),
             &loop_config,
             |round, _| {
                 round_losses.extend(round.fit.as_ref().map(|f| f.loss));
@@ -360,13 +403,13 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
     match queries {
         QuerySpec::Uniform => run_loop(
             &mut UniformStrategy::unweighted(),
-            teacher.as_mut(),
+            &mut *teacher,
             &mut model,
             &mut labels,
         )?,
         QuerySpec::Opride(c) => {
             let mut strategy = OprideStrategy::new(c)?;
-            run_loop(&mut strategy, teacher.as_mut(), &mut model, &mut labels)?;
+            run_loop(&mut strategy, &mut *teacher, &mut model, &mut labels)?;
             if let Some(sums) = strategy.augmented_weight_sums(&pool) {
                 pool_weight_sums = sums;
             }
@@ -383,14 +426,7 @@ pub fn learn_reward(spec: &CellSpec, dataset: &OfflineDataset) -> Result<Learned
                 },
                 seed: derive(spec.seed, 2),
             };
-            run_oprl(
-                dataset,
-                &pool,
-                &mut model,
-                teacher.as_mut(),
-                &mut labels,
-                &schedule,
-            )?;
+            run_oprl(dataset, &pool, &mut model, teacher, &mut labels, &schedule)?;
         }
     }
     let (label_loss, label_accuracy) = model.evaluate(dataset, &labels)?;

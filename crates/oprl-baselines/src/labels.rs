@@ -12,7 +12,10 @@
 //!   `human_label_…_num_<N>_len_<L>_…`, `indices_1_…`, `indices_2_…`; the segment length is
 //!   the file name's `len_<L>`.
 //!
-//! Both index segments by their start in `d4rl.qlearning_dataset`'s flat order of the D4RL
+//! - **pbrl** (`pbrl:FILE`): the project's own label file (a labelling session's
+//!   `labels.json`), checked against the dataset's hash.
+//!
+//! The first two index segments by their start in `d4rl.qlearning_dataset`'s flat order of the D4RL
 //! file: labels apply to the D4RL files, not to Minari's re-collected datasets.
 
 use std::fmt;
@@ -35,6 +38,9 @@ pub enum LabelFormat {
     Pt,
     /// Uni-RLHF's `human_label_*`, `indices_1_*`, `indices_2_*`.
     Unirlhf,
+    /// pbrl's own label file (`labels.json` of a labelling session or a run): one file, over
+    /// the dataset whose hash it records.
+    Pbrl,
 }
 
 /// A directory of recorded labels, one set per task.
@@ -65,6 +71,7 @@ impl fmt::Display for LabelSource {
         let tag = match self.format {
             LabelFormat::Pt => "pt",
             LabelFormat::Unirlhf => "unirlhf",
+            LabelFormat::Pbrl => "pbrl",
         };
         write!(f, "{tag}:{}", self.dir.display())
     }
@@ -80,15 +87,17 @@ impl LabelSource {
         };
         let (tag, dir) = s.split_once(':').ok_or_else(|| {
             fail(format!(
-                "expected `pt:DIR` or `unirlhf:DIR`, found `{s}` (no format before the path)"
+                "expected `pt:DIR`, `unirlhf:DIR` or `pbrl:FILE`, found `{s}` (no format \
+                 before the path)"
             ))
         })?;
         let format = match tag {
             "pt" => LabelFormat::Pt,
             "unirlhf" | "uni-rlhf" => LabelFormat::Unirlhf,
+            "pbrl" => LabelFormat::Pbrl,
             other => {
                 return Err(fail(format!(
-                    "unknown label format `{other}`; expected `pt` or `unirlhf`"
+                    "unknown label format `{other}`; expected `pt`, `unirlhf` or `pbrl`"
                 )))
             }
         };
@@ -101,17 +110,22 @@ impl LabelSource {
         })
     }
 
-    /// The folder holding the labels of dataset `name` (e.g. `antmaze-medium-play-v2`).
+    /// The folder holding the labels of dataset `name` (e.g. `antmaze-medium-play-v2`); a
+    /// pbrl label file is the file itself, whatever the task.
     pub fn folder(&self, name: &str) -> PathBuf {
         match self.format {
             LabelFormat::Pt => self.dir.join(name),
             LabelFormat::Unirlhf => self.dir.join(format!("{name}_human_labels")),
+            LabelFormat::Pbrl => self.dir.clone(),
         }
     }
 
     /// Whether labels for dataset `name` are there.
     pub fn has(&self, name: &str) -> bool {
-        self.folder(name).is_dir()
+        match self.format {
+            LabelFormat::Pbrl => self.dir.is_file(),
+            _ => self.folder(name).is_dir(),
+        }
     }
 
     /// The segment length of dataset `name`'s labels: `requested` when given (a Uni-RLHF
@@ -120,6 +134,26 @@ impl LabelSource {
         let folder = self.folder(name);
         match self.format {
             LabelFormat::Pt => Ok(requested.unwrap_or(PT_SEGMENT_LENGTH)),
+            LabelFormat::Pbrl => {
+                let set = PreferenceSet::load(&self.dir)?;
+                let named = set.records().first().map(|r| r.segment_length);
+                match (named, requested) {
+                    (Some(n), Some(r)) if n != r => Err(Error::Config {
+                        config: "labels",
+                        field: "segment_length",
+                        problem: format!(
+                            "{} holds segments of {n} steps, but {r} was asked for",
+                            self.dir.display()
+                        ),
+                    }),
+                    (Some(n), _) => Ok(n),
+                    (None, _) => Err(Error::Config {
+                        config: "labels",
+                        field: "file",
+                        problem: format!("{} holds no labels", self.dir.display()),
+                    }),
+                }
+            }
             LabelFormat::Unirlhf if requested.is_some() => Ok(requested.unwrap_or_default()),
             LabelFormat::Unirlhf => {
                 let named = datasets::unirlhf_segment_length(&folder, UniRlhfLabels::Human)?;
@@ -146,7 +180,7 @@ impl LabelSource {
         requested: Option<usize>,
     ) -> Result<RecordedLabels> {
         let dir = self.folder(name);
-        if !dir.is_dir() {
+        if !self.has(name) {
             return Err(Error::Config {
                 config: "labels",
                 field: "dir",
@@ -168,6 +202,20 @@ impl LabelSource {
                 UniRlhfLabels::Human,
                 indexing,
             )?,
+            LabelFormat::Pbrl => {
+                let set = PreferenceSet::load_for(&dir, dataset)?;
+                let report = ImportReport {
+                    queries: set.len(),
+                    imported: set.len(),
+                    ties: set
+                        .records()
+                        .iter()
+                        .filter(|r| r.label == datasets::PreferenceLabel::Tie)
+                        .count(),
+                    skipped: Vec::new(),
+                };
+                (set, report)
+            }
         };
         if labels.is_empty() {
             return Err(Error::Config {
@@ -204,11 +252,20 @@ pub fn absolute(source: &LabelSource) -> Result<LabelSource> {
         field: "dir",
         problem: format!("{}: {e}", source.dir.display()),
     })?;
-    if !dir.is_dir() {
+    let expected_dir = source.format != LabelFormat::Pbrl;
+    if dir.is_dir() != expected_dir {
         return Err(Error::Config {
             config: "labels",
             field: "dir",
-            problem: format!("{}: not a directory", source.dir.display()),
+            problem: format!(
+                "{}: not a {}",
+                source.dir.display(),
+                if expected_dir {
+                    "directory"
+                } else {
+                    "label file"
+                }
+            ),
         });
     }
     Ok(LabelSource {

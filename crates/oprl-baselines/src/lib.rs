@@ -42,8 +42,8 @@ pub mod workers;
 
 pub use antmaze::{AntMazeDataset, AntMazeFile, AntMazeLayout, ANTMAZE_DATASETS};
 pub use cell::{
-    learn_reward, run_cell, CellResult, CellSpec, CurvePoint, LearnedReward, RewardDiagnostics,
-    Timings,
+    learn_reward, learn_reward_with, run_cell, CellResult, CellSpec, CurvePoint, LabelSession,
+    LearnedReward, RewardDiagnostics, Timings,
 };
 pub use chain::{
     run_chain_experiment, run_chain_figure, ArmResult, ChainExperimentConfig, ChainFigure,

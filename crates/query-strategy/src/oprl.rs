@@ -159,7 +159,7 @@ impl Run {
                 strategy.name()
             };
             let round = self.summary.asked - 1;
-            labels.push(make_record(
+            let record = make_record(
                 dataset,
                 &pair,
                 label,
@@ -167,7 +167,9 @@ impl Run {
                 &name,
                 round,
                 self.seed,
-            ))?;
+            );
+            teacher.on_recorded(&record);
+            labels.push(record)?;
             self.owner.push(who);
             self.summary.labelled += 1;
         }

@@ -209,6 +209,7 @@ where
                 if let Some(j) = journal.as_deref_mut() {
                     j.append(&record)?;
                 }
+                teacher.on_recorded(&record);
                 labels.push(record)?;
                 summary.labelled += 1;
                 if let Some(steps) = config.retrain.steps(labels.len()) {

@@ -3,7 +3,7 @@
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-use datasets::{OfflineDataset, PreferenceLabel, PreferencePair};
+use datasets::{LabelRecord, OfflineDataset, PreferenceLabel, PreferencePair};
 
 use crate::error::{Error, Result};
 
@@ -35,6 +35,13 @@ pub trait Teacher {
     /// ([`crate::choose`]). `None` (the default): any pair of the pool.
     fn answerable(&self) -> Option<&[PreferencePair]> {
         None
+    }
+
+    /// Called once an answer of this teacher is recorded: appended to the label set, and
+    /// journalled and synced to disk when the loop has a journal. A person's answer is
+    /// acknowledged here (a web page says "saved" only now). Not called for skips.
+    fn on_recorded(&mut self, record: &LabelRecord) {
+        let _ = record;
     }
 }
 

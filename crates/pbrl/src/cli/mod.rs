@@ -24,6 +24,7 @@ macro_rules! note {
 mod bench;
 mod chain;
 mod datagen;
+mod label;
 mod reporting;
 mod settings;
 mod slurm;
@@ -36,6 +37,7 @@ use clap::{Parser, Subcommand};
 pub use bench::{BenchCommand, RewardModelBenchArgs};
 pub use chain::{ChainArgs, FigureChoice};
 pub use datagen::{DatagenCommand, SimCommand};
+pub use label::{LabelCommand, ServeArgs};
 pub use reporting::ReportFormat;
 pub use settings::SettingsArgs;
 pub use slurm::{Executor, ExecutorArgs, SlurmArgs, SweepCommand};
@@ -118,6 +120,10 @@ pub enum Command {
     /// native point maze; writes the D4RL HDF5 layout (or .npz by extension).
     #[command(subcommand)]
     Datagen(DatagenCommand),
+    /// Label with people: a local web page where you answer the queries an active strategy
+    /// chooses, live.
+    #[command(subcommand)]
+    Label(LabelCommand),
     /// Lists the built-in methods.
     Methods,
     /// The Python simulator environment (Meta-World) behind the bridge.
@@ -232,6 +238,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Sweep(cmd) => slurm::sweep_command(cmd),
         Command::Run(args) => sweep::run_one(args),
         Command::Datagen(cmd) => datagen::datagen(cmd),
+        Command::Label(cmd) => label::label(cmd),
         Command::Sim(SimCommand::Setup { python }) => {
             let cache = envs::sim::cache_dir();
             let py = envs::sim::setup(&cache, python, &|m| note!("pbrl sim setup: {m}"))?;

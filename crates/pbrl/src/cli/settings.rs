@@ -58,8 +58,9 @@ pub struct SettingsArgs {
     /// Answer the queries from recorded human labels instead of the scripted teacher:
     /// `pt:DIR` (the Preference Transformer's `human_label/`, one folder per dataset,
     /// 100-step segments) or `unirlhf:DIR` (Uni-RLHF's `<dataset>_human_labels/` folders,
-    /// the segment length their file names state). The strategies choose among the
-    /// recorded pairs; the labels index the D4RL files.
+    /// the segment length their file names state), or `pbrl:FILE` (a `labels.json` of
+    /// `pbrl label serve` or a run). The strategies choose among the recorded pairs; PT's
+    /// and Uni-RLHF's labels index the D4RL files.
     #[arg(long, value_name = "FORMAT:DIR", value_parser = parse_labels)]
     pub labels: Option<oprl_baselines::LabelSource>,
 }
