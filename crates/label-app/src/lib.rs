@@ -35,6 +35,7 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod render;
 pub mod server;
 pub mod session;
 pub mod testing;
@@ -173,6 +174,7 @@ pub fn start(config: ServeConfig) -> Result<Running> {
         shared: Arc::clone(&shared),
         token: token.clone(),
         task: spec.task,
+        clips: session::SessionFiles::new(&config.out).clips,
     });
     runtime.spawn(async move {
         if let Err(e) = axum::serve(listener, server::router(app)).await {

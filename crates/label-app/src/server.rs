@@ -6,16 +6,18 @@
 //! | `GET /api/state?token=T` | the session's [`State`](crate::State) |
 //! | `GET /api/scene?token=T` | what the clips are drawn on: the maze's rows, or the table |
 //! | `POST /api/answer?token=T` | `{"query": id, "answer": "first" \| "second" \| "tie" \| "skip"}` |
+//! | `GET /clips/<segment>/<step>.png?token=T` | a rendered frame (Meta-World), by validated name only |
 //!
-//! The token may also come as the `x-pbrl-token` header. Nothing else is served: no file of
-//! the disk is ever read by a request.
+//! The token may also come as the `x-pbrl-token` header. No other file is served: a frame
+//! request names a segment and a step that are checked to be exactly that before the
+//! session's `clips/` folder is read.
 
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{DefaultBodyLimit, Query, State as AxumState};
+use axum::extract::{DefaultBodyLimit, Path, Query, State as AxumState};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
@@ -40,6 +42,8 @@ pub(crate) struct App {
     pub shared: Arc<Shared>,
     pub token: String,
     pub task: Task,
+    /// The session's rendered frames: the one folder requests may read, by validated name.
+    pub clips: std::path::PathBuf,
 }
 
 type AppRef = Arc<App>;
@@ -51,6 +55,7 @@ pub(crate) fn router(app: Arc<App>) -> Router {
         .route("/api/state", get(state))
         .route("/api/scene", get(scene))
         .route("/api/answer", post(answer))
+        .route("/clips/{clip}/{frame}", get(frame))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(app)
@@ -190,6 +195,31 @@ async fn answer(
             StatusCode::GATEWAY_TIMEOUT,
             "the answer was not saved within a minute",
         ),
+    }
+}
+
+async fn frame(
+    AxumState(app): AxumState<AppRef>,
+    Path((clip, file)): Path<(String, String)>,
+    Query(q): Query<HashMap<String, String>>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = authorised(&app, &q, &headers) {
+        return r;
+    }
+    if !crate::render::valid_frame_path(&clip, &file) {
+        return error(StatusCode::NOT_FOUND, "no such frame");
+    }
+    match tokio::fs::read(app.clips.join(&clip).join(&file)).await {
+        Ok(bytes) => (
+            [
+                (header::CONTENT_TYPE, "image/png"),
+                (header::CACHE_CONTROL, "private, max-age=3600"),
+            ],
+            bytes,
+        )
+            .into_response(),
+        Err(_) => error(StatusCode::NOT_FOUND, "no such frame"),
     }
 }
 

@@ -53,6 +53,9 @@ pub struct ItemView {
     pub object: Vec<[f32; 2]>,
     /// The goal's `(x, y)` where the observation holds it (Meta-World's last three values).
     pub goal: Option<[f32; 2]>,
+    /// Rendered frames, one per step (`/clips/<segment>/<step>.png`, Meta-World replayed
+    /// through the bridge); empty where the clip is drawn from the positions instead.
+    pub frames: Vec<String>,
 }
 
 /// The query waiting for an answer.
@@ -199,6 +202,7 @@ pub struct WebTeacher {
     task: Task,
     next_id: u64,
     pending: Option<tokio::sync::oneshot::Sender<std::result::Result<usize, String>>>,
+    replayer: Option<crate::render::Replayer>,
 }
 
 impl WebTeacher {
@@ -208,6 +212,7 @@ impl WebTeacher {
         answers: mpsc::Receiver<Submitted>,
         task: Task,
         first_id: u64,
+        replayer: Option<crate::render::Replayer>,
     ) -> Self {
         Self {
             name: format!("human:{who}"),
@@ -216,10 +221,21 @@ impl WebTeacher {
             task,
             next_id: first_id,
             pending: None,
+            replayer,
         }
     }
 
-    fn item(&self, dataset: &OfflineDataset, item: &WeightedSegment) -> ItemView {
+    fn item(&mut self, dataset: &OfflineDataset, item: &WeightedSegment) -> ItemView {
+        let frames = match self.replayer.as_mut() {
+            None => Vec::new(),
+            Some(r) => match r.frames(dataset, &item.segment) {
+                Ok(files) => files.into_iter().map(|f| format!("/clips/{f}")).collect(),
+                Err(e) => {
+                    tracing::warn!(error = %e, "no rendered clip");
+                    Vec::new()
+                }
+            },
+        };
         let view = dataset.segment(&item.segment).ok();
         let obs = view.as_ref().map(|v| v.observations()).unwrap_or_default();
         let d = dataset.obs_dim();
@@ -242,6 +258,7 @@ impl WebTeacher {
             _ => None,
         };
         ItemView {
+            frames,
             goal,
             episode: item.segment.episode,
             start: item.segment.start,
@@ -332,6 +349,7 @@ pub(crate) struct SessionFiles {
     pub reward: PathBuf,
     pub pt: PathBuf,
     pub unirlhf: PathBuf,
+    pub clips: PathBuf,
 }
 
 impl SessionFiles {
@@ -343,6 +361,7 @@ impl SessionFiles {
             reward: dir.join("reward.json"),
             pt: dir.join("pt"),
             unirlhf: dir.join("unirlhf"),
+            clips: dir.join("clips"),
         }
     }
 }
@@ -400,12 +419,25 @@ pub(crate) fn run(
             )
         };
     }
+    // Meta-World segments are rendered by replaying their episodes; a failure to start the
+    // renderer leaves the clips drawn from the positions.
+    let replayer = match spec.task.metaworld_datagen(&settings) {
+        None => None,
+        Some(recipe) => match crate::render::Replayer::new(&recipe, &files.clips) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                tracing::warn!(error = %e, "clips are drawn, not rendered");
+                None
+            }
+        },
+    };
     let mut teacher = WebTeacher::new(
         who,
         Arc::clone(shared),
         answers,
         spec.task,
         labels.len() as u64,
+        replayer,
     );
     let learned = learn_reward_with(
         spec,

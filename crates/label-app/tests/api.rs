@@ -56,6 +56,9 @@ fn a_session_answered_over_http_is_journalled_saved_and_exported() {
         format!("/%2e%2e/%2e%2e/etc/passwd?token={token}"),
         format!("/api/../session.json?token={token}"),
         format!("/journal.jsonl?token={token}"),
+        format!("/clips/..%2f..%2fetc/passwd?token={token}"),
+        format!("/clips/..%2f..%2f/session.json?token={token}"),
+        format!("/clips/e1_s2_l3/000.png?token={token}"),
     ] {
         let (status, body) = request(addr, "GET", &target, b"");
         assert!(status == 404 || status == 400, "{target}: {status} {body}");

@@ -307,6 +307,21 @@ impl Task {
         })
     }
 
+    /// The generator's recipe of a Meta-World task's dataset under `settings` (its task,
+    /// seed, episodes and noise mixture; `None` for the other tasks): what
+    /// [`Task::dataset`] generates, and what replays one of its episodes.
+    pub fn metaworld_datagen(self, settings: &ScaleSettings) -> Option<MetaWorldDatagenConfig> {
+        match self {
+            Task::MetaWorld(i) => Some(MetaWorldDatagenConfig {
+                task: METAWORLD_TASKS[i].into(),
+                episodes: settings.dataset_episodes,
+                noise_levels: settings.metaworld_noise.clone(),
+                ..MetaWorldDatagenConfig::default()
+            }),
+            _ => None,
+        }
+    }
+
     /// The dataset and the success rate of its episodes (seed 0: every method and seed of a
     /// sweep shares the data). Meta-World data is generated through the bridge once and
     /// cached under the pbrl cache directory, keyed by its recipe.
@@ -325,13 +340,14 @@ impl Task {
                 })?;
                 Ok((g.dataset, g.success_rate))
             }
-            Task::MetaWorld(i) => {
-                let cfg = MetaWorldDatagenConfig {
-                    task: METAWORLD_TASKS[i].into(),
-                    episodes,
-                    noise_levels: settings.metaworld_noise.clone(),
-                    ..MetaWorldDatagenConfig::default()
-                };
+            Task::MetaWorld(_) => {
+                let cfg = self
+                    .metaworld_datagen(settings)
+                    .ok_or_else(|| Error::Config {
+                        config: "task",
+                        field: "name",
+                        problem: format!("{} has no Meta-World recipe", self.name()),
+                    })?;
                 metaworld_dataset(&cfg)
             }
             Task::AntMaze(i) => {
