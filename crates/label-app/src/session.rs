@@ -311,8 +311,15 @@ impl Teacher for WebTeacher {
                 Answer::Skip => {
                     let mut state = self.shared.lock();
                     state.skipped += 1;
-                    state.phase = Phase::Choosing;
-                    state.message = "skipped; choosing the next pair".into();
+                    if state.labelled + state.skipped >= state.budget {
+                        state.phase = Phase::Fitting;
+                        state.message = "skipped; that was the last query: fitting the reward \
+                                         model and relabelling the dataset"
+                            .into();
+                    } else {
+                        state.phase = Phase::Choosing;
+                        state.message = "skipped; choosing the next pair".into();
+                    }
                     let _ = sub.ack.send(Ok(state.labelled));
                 }
                 Answer::Label(_) => self.pending = Some(sub.ack),
@@ -324,11 +331,14 @@ impl Teacher for WebTeacher {
     fn on_recorded(&mut self, _record: &LabelRecord) {
         let mut state = self.shared.lock();
         state.labelled += 1;
+        // A skip spends a query too: the loop asks `budget` queries in all (a resumed
+        // session, the rest after its journalled labels).
         let (n, k) = (state.labelled, state.budget);
-        if n >= k {
+        if n + state.skipped >= k {
             state.phase = Phase::Fitting;
             state.message = format!(
-                "all {k} labels are saved; fitting the reward model and relabelling the dataset"
+                "the last answer is saved ({n} labels for {k} queries); fitting the reward model \
+                 and relabelling the dataset"
             );
         } else {
             state.phase = Phase::Choosing;
