@@ -17,8 +17,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{DefaultBodyLimit, Path, Query, State as AxumState};
-use axum::http::{header, HeaderMap, StatusCode};
+use axum::extract::{DefaultBodyLimit, Path, Query, Request, State as AxumState};
+use axum::http::{header, StatusCode};
+use axum::middleware::{self, Next};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -56,6 +57,8 @@ pub(crate) fn router(app: Arc<App>) -> Router {
         .route("/api/scene", get(scene))
         .route("/api/answer", post(answer))
         .route("/clips/{clip}/{frame}", get(frame))
+        // Every route above is behind the token; only the 404 answer is not.
+        .route_layer(middleware::from_fn_with_state(app.clone(), require_token))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(app)
@@ -74,59 +77,45 @@ fn same(a: &str, b: &str) -> bool {
             == 0
 }
 
-fn authorised(
-    app: &App,
-    query: &HashMap<String, String>,
-    headers: &HeaderMap,
-) -> Result<(), Response> {
-    let given = query
-        .get("token")
-        .map(String::as_str)
-        .or_else(|| headers.get("x-pbrl-token").and_then(|v| v.to_str().ok()));
+/// The session token, from the query string (`?token=`) or the `x-pbrl-token` header, checked
+/// before any route's handler runs.
+async fn require_token(
+    AxumState(app): AxumState<AppRef>,
+    request: Request,
+    next: Next,
+) -> Response {
+    let query = Query::<HashMap<String, String>>::try_from_uri(request.uri())
+        .map(|Query(q)| q)
+        .unwrap_or_default();
+    let given = query.get("token").map(String::as_str).or_else(|| {
+        request
+            .headers()
+            .get("x-pbrl-token")
+            .and_then(|v| v.to_str().ok())
+    });
     match given {
-        Some(t) if same(t, &app.token) => Ok(()),
-        Some(_) => Err(error(
+        Some(t) if same(t, &app.token) => next.run(request).await,
+        Some(_) => error(
             StatusCode::UNAUTHORIZED,
             "wrong session token: open the URL `pbrl label serve` printed",
-        )),
-        None => Err(error(
+        ),
+        None => error(
             StatusCode::UNAUTHORIZED,
             "missing session token: open the URL `pbrl label serve` printed",
-        )),
+        ),
     }
 }
 
-async fn page(
-    AxumState(app): AxumState<AppRef>,
-    Query(q): Query<HashMap<String, String>>,
-    headers: HeaderMap,
-) -> Response {
-    if let Err(r) = authorised(&app, &q, &headers) {
-        return r;
-    }
+async fn page() -> Response {
     ([(header::CACHE_CONTROL, "no-store")], Html(PAGE)).into_response()
 }
 
-async fn state(
-    AxumState(app): AxumState<AppRef>,
-    Query(q): Query<HashMap<String, String>>,
-    headers: HeaderMap,
-) -> Response {
-    if let Err(r) = authorised(&app, &q, &headers) {
-        return r;
-    }
+async fn state(AxumState(app): AxumState<AppRef>) -> Response {
     let state = app.shared.lock().clone();
     Json(state).into_response()
 }
 
-async fn scene(
-    AxumState(app): AxumState<AppRef>,
-    Query(q): Query<HashMap<String, String>>,
-    headers: HeaderMap,
-) -> Response {
-    if let Err(r) = authorised(&app, &q, &headers) {
-        return r;
-    }
+async fn scene(AxumState(app): AxumState<AppRef>) -> Response {
     Json(match app.task {
         Task::Maze(layout) => serde_json::json!({ "kind": "maze", "rows": layout.rows() }),
         Task::MetaWorld(_) => serde_json::json!({ "kind": "table" }),
@@ -145,13 +134,8 @@ struct AnswerBody {
 
 async fn answer(
     AxumState(app): AxumState<AppRef>,
-    Query(q): Query<HashMap<String, String>>,
-    headers: HeaderMap,
     body: Result<Json<AnswerBody>, JsonRejection>,
 ) -> Response {
-    if let Err(r) = authorised(&app, &q, &headers) {
-        return r;
-    }
     let Json(body) = match body {
         Ok(b) => b,
         Err(e) => {
@@ -201,12 +185,7 @@ async fn answer(
 async fn frame(
     AxumState(app): AxumState<AppRef>,
     Path((clip, file)): Path<(String, String)>,
-    Query(q): Query<HashMap<String, String>>,
-    headers: HeaderMap,
 ) -> Response {
-    if let Err(r) = authorised(&app, &q, &headers) {
-        return r;
-    }
     if !crate::render::valid_frame_path(&clip, &file) {
         return error(StatusCode::NOT_FOUND, "no such frame");
     }

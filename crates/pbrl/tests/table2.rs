@@ -242,70 +242,48 @@ fn recorded_labels_answer_the_queries(dir: &Path, minari_root: &Path, written: &
     }
     // Uni-RLHF's files: the segment length comes from their names (`len_20`).
     let runs = dir.join("runs");
-    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
-        .args([
-            "run",
-            "--method",
-            "opride",
-            "--task",
-            "antmaze-umaze-v2",
-            "--scale",
-            "tiny",
-        ])
-        .args(["--eval-episodes", "2", "--data-dir"])
-        .arg(dir)
-        .arg("--labels")
-        .arg(format!("unirlhf:{}", dir.join("unirlhf").display()))
-        .arg("--out")
-        .arg(&runs)
-        .output()
-        .unwrap();
+    let unirlhf = format!("unirlhf:{}", dir.join("unirlhf").display());
+    let o = run_umaze("opride", &["--eval-episodes", "2"], dir, &unirlhf, &runs);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     check_cell(&runs.join("opride__antmaze-umaze-v2__s0"), 10);
     // A length the file names contradict, and Minari's re-collected data, are refused.
-    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
-        .args([
-            "run",
-            "--method",
-            "pt",
-            "--task",
-            "antmaze-umaze-v2",
-            "--scale",
-            "tiny",
-        ])
-        .args(["--segment-length", "30", "--data-dir"])
-        .arg(dir)
-        .arg("--labels")
-        .arg(format!("unirlhf:{}", dir.join("unirlhf").display()))
-        .arg("--out")
-        .arg(&runs)
-        .output()
-        .unwrap();
+    let o = run_umaze("pt", &["--segment-length", "30"], dir, &unirlhf, &runs);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && stderr.contains("len_20"), "{stderr}");
-    let o = Command::new(env!("CARGO_BIN_EXE_pbrl"))
-        .args([
-            "run",
-            "--method",
-            "pt",
-            "--task",
-            "antmaze-umaze-v2",
-            "--scale",
-            "tiny",
-        ])
-        .args(["--segment-length", "20", "--data-dir"])
-        .arg(minari_root)
-        .arg("--labels")
-        .arg(format!("pt:{}", dir.join("human_label").display()))
-        .arg("--out")
-        .arg(dir.join("runs-minari"))
-        .output()
-        .unwrap();
+    let pt = format!("pt:{}", dir.join("human_label").display());
+    let o = run_umaze(
+        "pt",
+        &["--segment-length", "20"],
+        minari_root,
+        &pt,
+        &dir.join("runs-minari"),
+    );
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && stderr.contains("Minari dataset"),
         "{stderr}"
     );
+}
+
+/// `pbrl run --method M --task antmaze-umaze-v2 --scale tiny ARGS --data-dir D --labels L --out O`.
+fn run_umaze(
+    method: &str,
+    args: &[&str],
+    data_dir: &Path,
+    labels: &str,
+    out: &Path,
+) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .args(["run", "--method", method, "--task", "antmaze-umaze-v2"])
+        .args(["--scale", "tiny"])
+        .args(args)
+        .arg("--data-dir")
+        .arg(data_dir)
+        .args(["--labels", labels])
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
 }
 
 #[test]

@@ -99,7 +99,9 @@ fn eq9_and_the_printed_eq13_disagree_where_they_should() {
     assert!(next.score <= best.score);
 }
 
-fn dataset(episodes: usize, len: usize, seed: u64) -> OfflineDataset {
+/// `episodes` episodes of `len` steps of 2-d observations uniform in [−1, 1]², reward
+/// `o₀ − o₁/2` (the fixture of these tests and of `tests_recorded`).
+pub(crate) fn dataset(episodes: usize, len: usize, seed: u64) -> OfflineDataset {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut b = DatasetBuilder::new(2, 1, true);
     for _ in 0..episodes {
@@ -120,7 +122,7 @@ fn dataset(episodes: usize, len: usize, seed: u64) -> OfflineDataset {
         }
         b.end_episode();
     }
-    b.finish("opride-test", serde_json::Value::Null).unwrap()
+    b.finish("random-2d-test", serde_json::Value::Null).unwrap()
 }
 
 #[test]

@@ -4,41 +4,18 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use datasets::{
-    DatasetBuilder, LabelRecord, OfflineDataset, PreferenceLabel, PreferencePair, PreferenceSet,
-    Segment, SegmentBatch, WeightedSegment,
+    LabelRecord, OfflineDataset, PreferenceLabel, PreferencePair, PreferenceSet, Segment,
+    SegmentBatch, WeightedSegment,
 };
 use pref_model::{EnsembleLearner, MlpConfig, MlpRewardModel, NeuralConfig, TrainConfig};
 
+use crate::tests_opride::dataset;
 use crate::{
     choose, pair_value_difference, run_oprl, run_query_loop, value_difference_select, Answer,
     DisagreementStrategy, OprideConfig, OprideStrategy, OprlSchedule, QueryContext,
     QueryLoopConfig, QueryStrategy, RecordedSummary, RecordedTeacher, ScriptedTeacher, Teacher,
     UniformStrategy, VdForm,
 };
-
-fn dataset(episodes: usize, len: usize, seed: u64) -> OfflineDataset {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let mut b = DatasetBuilder::new(2, 1, true);
-    for _ in 0..episodes {
-        for t in 0..len {
-            let o = [
-                rng.random_range(-1.0f32..1.0),
-                rng.random_range(-1.0f32..1.0),
-            ];
-            b.push(datasets::Transition {
-                observation: &o,
-                action: &[0.0],
-                next_observation: &o,
-                reward: Some(o[0] - 0.5 * o[1]),
-                terminal: false,
-                timeout: t + 1 == len,
-            })
-            .unwrap();
-        }
-        b.end_episode();
-    }
-    b.finish("recorded-test", serde_json::Value::Null).unwrap()
-}
 
 fn record(ds: &OfflineDataset, a: Segment, b: Segment, label: PreferenceLabel) -> LabelRecord {
     LabelRecord {
