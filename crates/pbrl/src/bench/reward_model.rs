@@ -301,28 +301,46 @@ pub fn reward_model(
     }
     let _ = writeln!(
         out,
-        "\n## {members} batched members against {members} sequential members (10 pairs × 50)\n"
+        "\n## {members} batched members against {members} sequential members (one thread)\n\n\
+         As the sweeps run them: one learner per core. Each round times the {members}-member \
+         ensemble's step and a one-member step back to back (sequential = {members} × the \
+         latter); medians of {rounds} rounds, the per-round ratios' range in brackets.\n"
     );
     let _ = writeln!(
         out,
-        "| model | batched s / step | sequential s / step | speed-up |"
+        "| model | pairs × length | batched s / step | sequential s / step | speed-up (range) |"
     );
-    let _ = writeln!(out, "|---|---|---|---|");
-    let labels = synthetic_labels(&ds, 10, 50, 3)?;
+    let _ = writeln!(out, "|---|---|---|---|---|");
     for f in &families {
-        let batched = (f.run)(members, &ds, &labels, steps, Precision::Fp32)?;
-        let single = (f.run)(1, &ds, &labels, steps, Precision::Fp32)?;
-        let sequential = single * members as f64;
-        let _ = writeln!(
-            out,
-            "| {} | {batched:.4} | {sequential:.4} | {:.2}× |",
-            f.name,
-            sequential / batched
-        );
-        eprintln!(
-            "{} ensemble: batched {batched:.4}, sequential {sequential:.4}",
-            f.name
-        );
+        for (pairs, length) in [(10, 25), (10, 50), (10, 100)] {
+            let labels = synthetic_labels(&ds, pairs, length, 3)?;
+            let fp32 = Precision::Fp32;
+            let (mut batched, mut sequential, mut ratios) = (vec![], vec![], vec![]);
+            for _ in 0..rounds {
+                let b = on_threads(1, || (f.run)(members, &ds, &labels, steps, fp32))??;
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32))??;
+                let seq = one * members as f64;
+                batched.push(b);
+                sequential.push(seq);
+                ratios.push(seq / b);
+            }
+            ratios.sort_by(f64::total_cmp);
+            let (lo, hi) = (ratios[0], ratios[ratios.len() - 1]);
+            let (b, q, r) = (
+                median(&mut batched),
+                median(&mut sequential),
+                median(&mut ratios),
+            );
+            let _ = writeln!(
+                out,
+                "| {} | {pairs} × {length} | {b:.4} | {q:.4} | {r:.2}× ({lo:.2}–{hi:.2}) |",
+                f.name,
+            );
+            eprintln!(
+                "{} ensemble {pairs}×{length}: batched {b:.4}, sequential {q:.4} ({r:.2}x)",
+                f.name
+            );
+        }
     }
     let _ = writeln!(
         out,
