@@ -453,6 +453,54 @@ pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     out
 }
 
+/// The settings a cell ran at, as `key=value` pairs: its scale and each override.
+fn setting_pairs(r: &oprl_baselines::CellResult) -> Vec<String> {
+    let mut pairs = vec![format!("scale={}", r.spec.scale.name())];
+    if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(&r.spec.overrides) {
+        for (k, v) in map {
+            match v.as_str() {
+                Some(text) => pairs.push(format!("{k}={text}")),
+                None => pairs.push(format!("{k}={v}")),
+            }
+        }
+    }
+    pairs
+}
+
+/// Where one method's cells ran at different settings (several directories reported
+/// together: `pbrl report --dir A --dir B`), each setting gets its own row: a cell's method
+/// name is followed by the settings it has beyond those every cell shares, e.g.
+/// `pt-ob-vd [precision=bf16]` beside `pt-ob-vd`. When every cell shares its settings (one
+/// directory), nothing is renamed.
+pub fn split_rows_by_settings(results: &mut [oprl_baselines::CellResult]) {
+    let pairs: Vec<Vec<String>> = results.iter().map(setting_pairs).collect();
+    let Some(first) = pairs.first() else {
+        return;
+    };
+    let common: Vec<&String> = first
+        .iter()
+        .filter(|p| pairs.iter().all(|q| q.contains(p)))
+        .collect();
+    let extra: Vec<Vec<String>> = pairs
+        .iter()
+        .map(|q| q.iter().filter(|p| !common.contains(p)).cloned().collect())
+        .collect();
+    for (r, extra) in results.iter_mut().zip(extra) {
+        if extra.is_empty() {
+            continue;
+        }
+        let tag = format!("[{}]", extra.join(", "));
+        let method = &mut r.spec.method;
+        method.name = match method.budget() {
+            // `label()` then reads `<base> [tag]-q<budget>`, as the untagged rows read.
+            Some(b) if b != oprl_baselines::method::PAPER_BUDGET => {
+                format!("{} {tag}-q{b}", method.base_name())
+            }
+            _ => format!("{} {tag}", method.name),
+        };
+    }
+}
+
 /// The scale the results ran at, for table headers: its name, the settings overrides when
 /// there are any, and every distinct one (in first-seen order) when the cells differ.
 pub fn scale_label(results: &[oprl_baselines::CellResult]) -> String {
@@ -742,5 +790,37 @@ mod tests {
         // Nothing to draw: single-point curves and one budget.
         let flat = vec![cell("pt", None, 0, 30.0, &[30.0])];
         assert!(results_svg(&flat).is_none());
+    }
+
+    #[test]
+    fn several_directories_give_a_row_per_setting_of_a_method() {
+        let mut bf16 = cell("pt-ob-vd", None, 0, 78.0, &[]);
+        bf16.spec.overrides.segment_length = Some(100);
+        bf16.spec.overrides.precision = Some(nn_kernels::Precision::Bf16);
+        let mut fp32 = cell("pt-ob-vd", None, 0, 100.0, &[]);
+        fp32.spec.overrides.segment_length = Some(100);
+        let mut only_bf16 = cell("pt", None, 0, 70.0, &[]);
+        only_bf16.spec.overrides = bf16.spec.overrides.clone();
+        let mut results = vec![bf16, fp32, only_bf16];
+        split_rows_by_settings(&mut results);
+        let names: Vec<String> = results.iter().map(|r| r.spec.method.label()).collect();
+        assert_eq!(
+            names,
+            [
+                "pt-ob-vd [precision=bf16]",
+                "pt-ob-vd",
+                "pt [precision=bf16]"
+            ]
+        );
+        let t = score_table(&results, "cpu");
+        assert!(
+            t.contains("| pt-ob-vd [precision=bf16] | 78.0 ± 0.0 |")
+                && t.contains("| pt-ob-vd | 100.0 ± 0.0 |"),
+            "{t}"
+        );
+        // One directory's cells share their settings: nothing is renamed.
+        let mut same = vec![cell("pt", None, 0, 1.0, &[]), cell("pt", None, 1, 2.0, &[])];
+        split_rows_by_settings(&mut same);
+        assert!(same.iter().all(|r| r.spec.method.label() == "pt"));
     }
 }

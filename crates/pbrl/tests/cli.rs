@@ -220,6 +220,29 @@ fn settings_overrides_are_checked_saved_and_shown() {
         table.contains("scale `tiny with iql_steps=50, segment_length=10`"),
         "{table}"
     );
+    // Two directories of one method at two settings: a row for each, named by what differs.
+    let other = tmp.path().join("other");
+    let other = other.to_str().unwrap();
+    let o = pbrl(&[
+        "run",
+        "--method",
+        "pt",
+        "--scale",
+        "tiny",
+        "--settings",
+        file.to_str().unwrap(),
+        "--out",
+        other,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = pbrl(&["report", "--dir", out, "--dir", other]);
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success()
+            && table.contains("| pt [segment_length=10] |")
+            && table.contains("| pt [segment_length=12] |"),
+        "{table}"
+    );
 }
 
 #[test]

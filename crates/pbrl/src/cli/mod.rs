@@ -132,9 +132,10 @@ pub enum Command {
     /// Markdown table (mean ± std over seeds) of a results directory.
     Report {
         /// A sweep's directory (`pbrl demo`, `ablate`, `queries`) or the parent of `pbrl run`
-        /// directories (`results/runs`).
-        #[arg(long, default_value = "results/demo")]
-        dir: PathBuf,
+        /// directories (`results/runs`). Repeat it to report several together: a method whose
+        /// cells ran at different settings gets a row per setting, named by what differs.
+        #[arg(long, default_value = "results/demo", num_args = 1)]
+        dir: Vec<PathBuf>,
         /// `markdown` (the score table with the paper's numbers beside ours, then the IQM,
         /// reward diagnostics and time per method) or `latex` (the score table).
         #[arg(long, value_enum, default_value = "markdown")]

@@ -1,6 +1,6 @@
 //! `pbrl report`: the tables (and plot) of a results directory.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
@@ -16,14 +16,28 @@ pub enum ReportFormat {
     Latex,
 }
 
-/// Prints the tables of `dir` in `format`; with `svg`, writes the plot there too.
-pub(super) fn report(dir: &Path, format: ReportFormat, svg: Option<&Path>) -> anyhow::Result<()> {
-    let results = report::load_results(dir)?;
-    anyhow::ensure!(
-        !results.is_empty(),
-        "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
-        dir.display()
-    );
+/// Prints the tables of `dirs` in `format`; with `svg`, writes the plot there too.
+pub(super) fn report(
+    dirs: &[PathBuf],
+    format: ReportFormat,
+    svg: Option<&Path>,
+) -> anyhow::Result<()> {
+    let mut results = Vec::new();
+    for dir in dirs {
+        let found = report::load_results(dir)?;
+        anyhow::ensure!(
+            !found.is_empty(),
+            "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
+            dir.display()
+        );
+        results.extend(found);
+    }
+    report::split_rows_by_settings(&mut results);
+    let dir = dirs
+        .iter()
+        .map(|d| d.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
     let scale = report::scale_label(&results);
     if format == ReportFormat::Latex {
         say!("{}", report::latex_table(&results, &scale));
@@ -42,7 +56,7 @@ pub(super) fn report(dir: &Path, format: ReportFormat, svg: Option<&Path>) -> an
             anyhow::anyhow!(
                 "nothing to plot under {}: no method at two or more budgets and no \
                          learning curve with two or more points",
-                dir.display()
+                dir
             )
         })?;
         std::fs::write(path, plot).with_context(|| format!("writing {}", path.display()))?;
