@@ -216,6 +216,10 @@ struct CurveHook<'a> {
     settings: &'a ScaleSettings,
     eval: &'a EvalConfig,
     points: Vec<CurvePoint>,
+    /// The latest evaluation and the step it ran at: the final one when the curve reaches
+    /// the last step (the policy and the episodes' seeds are the same, so evaluating again
+    /// would repeat it exactly).
+    latest: Option<(u64, envs::EvalReport)>,
     seconds: f64,
 }
 
@@ -228,6 +232,7 @@ impl TrainHooks<Iql> for CurveHook<'_> {
             step,
             score: r.score,
         });
+        self.latest = Some((step, r));
         self.seconds += t.elapsed().as_secs_f64();
         Ok(())
     }
@@ -594,6 +599,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         settings: &settings,
         eval: &eval,
         points: Vec::new(),
+        latest: None,
         seconds: 0.0,
     };
     let t = Instant::now();
@@ -609,8 +615,10 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     )?;
     timings.iql = t.elapsed().as_secs_f64() - hook.seconds;
     let t = Instant::now();
-    let policy = iql.policy(0);
-    let report = evaluate(|| spec.task.env(&settings), &policy, &eval)?;
+    let report = match hook.latest.take() {
+        Some((step, report)) if step == iql.steps_done() => report,
+        _ => evaluate(|| spec.task.env(&settings), &iql.policy(0), &eval)?,
+    };
     timings.evaluation = hook.seconds + t.elapsed().as_secs_f64();
     timings.total = start.elapsed().as_secs_f64();
     let result = CellResult {
@@ -630,4 +638,46 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     }
     tracing::info!(cell = %spec.id(), score = result.score, seconds = timings.total, "cell done");
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell(eval_every: u64) -> CellResult {
+        let spec = CellSpec {
+            method: MethodConfig::resolve("true-reward").expect("built in"),
+            task: Task::parse("maze-umaze").expect("a task"),
+            seed: 0,
+            scale: Scale::Tiny,
+            overrides: SettingsOverride {
+                eval_every: Some(eval_every),
+                ..SettingsOverride::default()
+            },
+        };
+        run_cell(&spec, None).expect("a tiny cell")
+    }
+
+    #[test]
+    fn the_final_evaluation_is_the_curves_last_point_when_it_falls_on_the_last_step() {
+        // Tiny: 300 IQL steps. Evaluated along the way at 100, 200, 300: the last point is
+        // the final evaluation, not run again.
+        let along = cell(100);
+        let steps: Vec<u64> = along.curve.iter().map(|p| p.step).collect();
+        assert_eq!(steps, [100, 200, 300]);
+        assert_eq!(along.score, along.curve[2].score);
+        assert!(
+            along.mean_return != 0.0,
+            "a return to compare: {}",
+            along.mean_return
+        );
+        // Evaluated at 200 only: the final evaluation at 300 runs on its own, and gives what
+        // the reused one gave (training does not depend on when it is evaluated).
+        let apart = cell(200);
+        assert_eq!(apart.curve.len(), 1);
+        assert_eq!(
+            (apart.score, apart.mean_return),
+            (along.score, along.mean_return)
+        );
+    }
 }
