@@ -29,6 +29,10 @@ pub struct EvalConfig {
     pub threads: usize,
     /// Deterministic actions (the policy's mode) instead of sampled ones.
     pub deterministic: bool,
+    /// End an episode at its first success, as Meta-World's own evaluation does
+    /// (`metaworld.evaluation`): the success rate is the same as that of whole episodes, the
+    /// return and length are those up to the success. Off: every episode runs to its end.
+    pub until_success: bool,
 }
 
 impl Default for EvalConfig {
@@ -38,6 +42,7 @@ impl Default for EvalConfig {
             seed: 1_000_000,
             threads: 0,
             deterministic: true,
+            until_success: false,
         }
     }
 }
@@ -75,12 +80,13 @@ pub struct EvalReport {
 /// Attempts per episode when the simulator fails in a retryable way.
 pub const MAX_TRIES: usize = 3;
 
-/// Runs one episode.
+/// Runs one episode (to its end, or with `until_success` to its first success).
 pub fn run_episode(
     env: &mut dyn Env,
     policy: &dyn Policy,
     seed: u64,
     deterministic: bool,
+    until_success: bool,
 ) -> Result<EpisodeResult> {
     let mut obs = env.reset(seed)?;
     let mut rng = StdRng::seed_from_u64(datasets::seed::keyed(seed, 1, ACTION_NOISE_SALT));
@@ -100,7 +106,7 @@ pub fn run_episode(
         out.length += 1;
         out.success |= step.success;
         obs = step.observation;
-        if step.terminated || step.truncated {
+        if step.terminated || step.truncated || (until_success && out.success) {
             break;
         }
     }
@@ -153,7 +159,13 @@ where
                         break;
                     }
                     let seed = config.seed + i as u64;
-                    let mut r = run_episode(&mut env, policy, seed, config.deterministic);
+                    let mut r = run_episode(
+                        &mut env,
+                        policy,
+                        seed,
+                        config.deterministic,
+                        config.until_success,
+                    );
                     // A simulator that died or hung was restarted: retry the episode.
                     let mut tries = 1;
                     while tries < MAX_TRIES
@@ -170,7 +182,13 @@ where
                             tries,
                             "retrying an episode after a simulator failure"
                         );
-                        r = run_episode(&mut env, policy, seed, config.deterministic);
+                        r = run_episode(
+                            &mut env,
+                            policy,
+                            seed,
+                            config.deterministic,
+                            config.until_success,
+                        );
                         tries += 1;
                     }
                     *slots[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
@@ -319,6 +337,42 @@ mod tests {
         };
         let retried = evaluate(make, &expert, &cfg).unwrap();
         assert_eq!(retried.episodes, clean.episodes);
+    }
+
+    #[test]
+    fn episodes_end_at_their_first_success_when_asked_with_the_same_success_rate() {
+        // Random starts: the expert reaches the goal at different steps, and the maze runs
+        // on at the goal (maze2d style) unless told to stop there.
+        let make = || {
+            PointMaze::new(MazeConfig {
+                start: crate::maze::MazeStart::Random,
+                ..MazeConfig::default()
+            })
+        };
+        let expert = WaypointController::to_goal(make().unwrap().map().clone());
+        let whole = EvalConfig {
+            episodes: 8,
+            threads: 1,
+            ..EvalConfig::default()
+        };
+        let full = evaluate(make, &expert, &whole).unwrap();
+        let until = EvalConfig {
+            until_success: true,
+            ..whole
+        };
+        let short = evaluate(make, &expert, &until).unwrap();
+        assert_eq!(short.success_rate, full.success_rate);
+        assert!(short.success_rate > 0.0);
+        assert!(short.mean_length < full.mean_length);
+        for (s, f) in short.episodes.iter().zip(&full.episodes) {
+            assert_eq!(s.success, f.success);
+            if f.success {
+                assert!(s.length <= f.length, "{s:?} vs {f:?}");
+                assert!(s.episode_return <= f.episode_return);
+            } else {
+                assert_eq!(s, f);
+            }
+        }
     }
 
     #[test]

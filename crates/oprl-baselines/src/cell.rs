@@ -591,6 +591,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     let mut iql = Iql::new(iql_config, data, 1)?;
     let eval = EvalConfig {
         episodes: settings.eval_episodes,
+        until_success: settings.eval_until_success,
         threads: 1,
         ..EvalConfig::default()
     };
@@ -644,18 +645,42 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
 mod tests {
     use super::*;
 
-    fn cell(eval_every: u64) -> CellResult {
+    fn cell_with(overrides: SettingsOverride) -> CellResult {
         let spec = CellSpec {
             method: MethodConfig::resolve("true-reward").expect("built in"),
             task: Task::parse("maze-umaze").expect("a task"),
             seed: 0,
             scale: Scale::Tiny,
-            overrides: SettingsOverride {
-                eval_every: Some(eval_every),
-                ..SettingsOverride::default()
-            },
+            overrides,
         };
         run_cell(&spec, None).expect("a tiny cell")
+    }
+
+    fn cell(eval_every: u64) -> CellResult {
+        cell_with(SettingsOverride {
+            eval_every: Some(eval_every),
+            ..SettingsOverride::default()
+        })
+    }
+
+    #[test]
+    fn evaluating_until_success_keeps_the_score_and_is_recorded() {
+        let whole = cell_with(SettingsOverride::default());
+        let until = cell_with(SettingsOverride {
+            eval_until_success: Some(true),
+            ..SettingsOverride::default()
+        });
+        assert!(whole.score > 0.0, "successes to compare: {}", whole.score);
+        assert_eq!(until.score, whole.score);
+        assert_eq!(
+            until.curve.iter().map(|p| p.score).collect::<Vec<_>>(),
+            whole.curve.iter().map(|p| p.score).collect::<Vec<_>>()
+        );
+        let saved = serde_json::to_value(&until).unwrap();
+        assert_eq!(saved["settings"]["eval_until_success"], true);
+        // Off (every scale's default), the field is left out: older files read the same.
+        let saved = serde_json::to_value(&whole).unwrap();
+        assert!(saved["settings"].get("eval_until_success").is_none());
     }
 
     #[test]

@@ -64,6 +64,12 @@ pub struct ScaleSettings {
     pub eval_episodes: usize,
     /// IQL steps between curve evaluations.
     pub eval_every: u64,
+    /// Evaluation episodes end at their first success, as Meta-World's own evaluation does:
+    /// the same success rate (the score) as whole episodes, for less simulation; the mean
+    /// return is then the return up to the success. Off in every scale, so that directories
+    /// computed before it resume; omitted from result files when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub eval_until_success: bool,
     /// Seeds per cell of a sweep when the command line names none (`--seeds`).
     pub seeds: usize,
     /// Query segment length (steps). The paper does not state its default; Fig. 8/9 use 100
@@ -124,6 +130,7 @@ impl ScaleSettings {
             iql_normalize_observations,
             eval_episodes,
             eval_every,
+            eval_until_success,
             segment_length,
             batch_pairs,
             oprl_fit_steps,
@@ -245,6 +252,9 @@ pub struct SettingsOverride {
     /// IQL steps between curve evaluations.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_every: Option<u64>,
+    /// Evaluation episodes end at their first success.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_until_success: Option<bool>,
     /// Query segment length.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub segment_length: Option<usize>,
@@ -322,6 +332,7 @@ impl Scale {
                 iql_normalize_observations: true,
                 eval_episodes: 50,
                 eval_every: 10_000,
+                eval_until_success: false,
                 seeds: 5,
                 segment_length: 25,
                 window_stride: None,
@@ -353,6 +364,7 @@ impl Scale {
                 iql_normalize_observations: false,
                 eval_episodes: 20,
                 eval_every: 2500,
+                eval_until_success: false,
                 seeds: 3,
                 retrain: RetrainSchedule::PerLabel {
                     steps_per_label: 10,
@@ -368,6 +380,7 @@ impl Scale {
                 iql_normalize_observations: false,
                 eval_episodes: 4,
                 eval_every: 100,
+                eval_until_success: false,
                 seeds: 2,
                 reward_net: TransformerConfig {
                     embed_dim: 8,
@@ -389,6 +402,7 @@ impl Scale {
                 iql_normalize_observations: false,
                 eval_episodes: 100,
                 eval_every: 50_000,
+                eval_until_success: false,
                 seeds: 5,
                 segment_length: 25,
                 window_stride: None,

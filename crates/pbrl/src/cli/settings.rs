@@ -43,6 +43,11 @@ pub struct SettingsArgs {
     /// Evaluation episodes.
     #[arg(long)]
     pub eval_episodes: Option<usize>,
+    /// End evaluation episodes at their first success (true / false), as Meta-World's own
+    /// evaluation does: the same success rate for less simulation; the return is then the
+    /// return up to the success.
+    #[arg(long)]
+    pub eval_until_success: Option<bool>,
     /// Episodes of generated data.
     #[arg(long)]
     pub dataset_episodes: Option<usize>,
@@ -104,6 +109,7 @@ impl SettingsArgs {
             iql_hidden => iql_hidden,
             normalize_observations => iql_normalize_observations,
             eval_episodes => eval_episodes,
+            eval_until_success => eval_until_success,
             dataset_episodes => dataset_episodes,
             precision => precision
         );
