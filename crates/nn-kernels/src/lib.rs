@@ -31,6 +31,7 @@ pub mod adam;
 pub mod affine;
 pub mod bf16;
 pub mod denormals;
+pub mod device;
 pub mod dropout;
 pub mod lanes;
 pub mod linalg;
@@ -45,6 +46,7 @@ pub use bf16::{
     bf16_error_bound, kernel_path, matmul_precision, round_to_bf16, KernelPath, Precision,
 };
 pub use denormals::{denormals_flushed, flush_denormals, FlushDenormals};
+pub use device::{ComputeDevice, DeviceNameError};
 pub use dropout::DropoutMask;
 pub use lanes::{fast_exp, fast_tanh, lane_dot, lane_max, lane_sum};
 pub use linalg::{matmul, matmul_threads, measure_sgemm_gflops, Transpose};

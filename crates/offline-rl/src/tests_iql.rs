@@ -305,6 +305,15 @@ fn threads_and_chunked_steps_do_not_change_results() {
 
 #[test]
 fn one_update_moves_every_trained_parameter_tensor() {
+    one_update_moves_every_parameter(false);
+}
+
+#[test]
+fn one_update_on_the_composed_candle_path_moves_every_trained_parameter_tensor() {
+    one_update_moves_every_parameter(true);
+}
+
+fn one_update_moves_every_parameter(composed: bool) {
     // Adam moves a parameter by about the learning rate whenever its gradient is nonzero, so
     // an entry that did not move after one update got no gradient. ReLU units that are off
     // for the whole minibatch legitimately pass none (the entries wired to them), so each
@@ -322,6 +331,9 @@ fn one_update_moves_every_trained_parameter_tensor() {
     };
     let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
     let mut iql = Iql::new(config.clone(), data, 1).unwrap();
+    if composed {
+        iql.use_candle_device(candle_core::Device::Cpu).unwrap();
+    }
     let before = iql.trained_parameters_for_tests(0);
     iql.step().unwrap();
     let after = iql.trained_parameters_for_tests(0);
@@ -379,5 +391,137 @@ fn agent_seeds_are_the_splitmix_derivation_they_always_were() {
             nn_kernels::SplitMix64::new(seed ^ (k as u64).wrapping_mul(0xd605_bbb5_8c8a_bbd9))
                 .next_u64();
         assert_eq!(crate::iql::agent_seed(seed, k), old);
+    }
+}
+
+/// Largest absolute difference between two parameter sets of the same layout.
+fn max_diff(a: &[(&'static str, Vec<f32>)], b: &[(&'static str, Vec<f32>)]) -> f32 {
+    a.iter()
+        .zip(b)
+        .flat_map(|((_, x), (_, y))| x.iter().zip(y).map(|(p, q)| (p - q).abs()))
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn the_composed_candle_path_takes_the_fused_kernels_steps() {
+    // The path a CUDA GPU runs (candle's ops, autograd), here on candle's CPU device,
+    // against the fused kernels: same initial weights, same minibatches, same losses. The
+    // two differ only in the order of floating-point sums (gemm blocking, autograd's
+    // accumulation), about 1e-7 relative per product. Adam's first step moves every entry
+    // by lr·g/(|g| + ε) ≈ ±lr, so after one step the parameters agree to rounding unless
+    // a gradient entry is itself at the rounding level (its sign can then differ: a move of
+    // 2·lr at most); later steps compound such entries, so the comparison after 60 steps is
+    // on what training produced (losses, the policy's actions), not entry by entry.
+    // Measured: step-1 losses 1.6e-7 apart (relative), parameters 3e-8 (no entry over 1e-6);
+    // after 60 steps losses 4e-7, actions 1.1e-5. The bounds below leave ≥ 10× of margin.
+    let ds = PointNav::dataset(20, 5);
+    let config = IqlConfig {
+        hidden: vec![32, 32],
+        batch_size: 64,
+        normalize_observations: true,
+        ..small_config()
+    };
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let mut fused = Iql::new(config.clone(), data.clone(), 2).unwrap();
+    let mut composed = Iql::new(config.clone(), data, 2).unwrap();
+    composed
+        .use_candle_device(candle_core::Device::Cpu)
+        .unwrap();
+    let close = |a: &[f32], b: &[f32], rel: f32| {
+        a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= rel * x.abs().max(y.abs()).max(1e-3))
+    };
+    let (f, c) = (fused.step().unwrap(), composed.step().unwrap());
+    for (name, a, b) in [
+        ("value", &f.value, &c.value),
+        ("critic", &f.critic, &c.critic),
+        ("actor", &f.actor, &c.actor),
+        ("weight", &f.mean_weight, &c.mean_weight),
+    ] {
+        assert!(
+            close(a, b, 1e-5),
+            "step 1 {name}: fused {a:?}, composed {b:?}"
+        );
+    }
+    for k in 0..2 {
+        let (a, b) = (
+            fused.trained_parameters_for_tests(k),
+            composed.trained_parameters_for_tests(k),
+        );
+        let d = max_diff(&a, &b);
+        assert!(d <= 2.0 * config.critic_lr, "agent {k}: {d}");
+        let total: usize = a.iter().map(|(_, v)| v.len()).sum();
+        let apart = a
+            .iter()
+            .zip(&b)
+            .flat_map(|((_, x), (_, y))| x.iter().zip(y))
+            .filter(|(p, q)| (*p - *q).abs() > 1e-6)
+            .count();
+        assert!(
+            apart * 1000 <= total,
+            "agent {k}: {apart} of {total} entries apart"
+        );
+    }
+    let (f, c) = (fused.steps(59).unwrap(), composed.steps(59).unwrap());
+    assert_eq!(composed.steps_done(), 60);
+    for (name, a, b) in [
+        ("value", &f.value, &c.value),
+        ("critic", &f.critic, &c.critic),
+        ("actor", &f.actor, &c.actor),
+    ] {
+        assert!(
+            close(a, b, 1e-4),
+            "step 60 {name}: fused {a:?}, composed {b:?}"
+        );
+    }
+    for obs in [[0.3, -0.2], [-0.8, 0.5]] {
+        for k in 0..2 {
+            let (a, b) = (
+                fused.policy(k).act(&obs).unwrap(),
+                composed.policy(k).act(&obs).unwrap(),
+            );
+            assert!(close(&a, &b, 2e-4), "agent {k} at {obs:?}: {a:?} vs {b:?}");
+        }
+    }
+}
+
+#[test]
+fn the_composed_path_resumes_from_a_checkpoint_and_refuses_bf16() {
+    let ds = PointNav::dataset(10, 6);
+    let config = IqlConfig {
+        hidden: vec![16, 16],
+        batch_size: 16,
+        ..small_config()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let mut a = Iql::new(config.clone(), data.clone(), 1).unwrap();
+    a.use_candle_device(candle_core::Device::Cpu).unwrap();
+    a.steps(10).unwrap();
+    a.save_checkpoint(dir.path()).unwrap();
+    let after: Vec<_> = (0..5).map(|_| a.step().unwrap()).collect();
+    let mut b = Iql::resume(dir.path(), data.clone()).unwrap();
+    b.use_candle_device(candle_core::Device::Cpu).unwrap();
+    let resumed: Vec<_> = (0..5).map(|_| b.step().unwrap()).collect();
+    assert_eq!(after, resumed);
+
+    let bf16 = IqlConfig {
+        precision: nn_kernels::Precision::Bf16,
+        ..config.clone()
+    };
+    let mut c = Iql::new(bf16, data.clone(), 1).unwrap();
+    let e = c
+        .use_candle_device(candle_core::Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("precision") && e.contains("bf16"), "{e}");
+    if !candle_core::utils::cuda_is_available() {
+        let cuda = IqlConfig {
+            device: nn_kernels::ComputeDevice::Cuda(0),
+            ..config
+        };
+        let e = Iql::new(cuda, data, 1).unwrap_err().to_string();
+        assert!(e.contains("device") && e.contains("--features cuda"), "{e}");
     }
 }

@@ -11,6 +11,13 @@ fn pbrl(args: &[&str]) -> std::process::Output {
         .expect("the binary runs")
 }
 
+/// `pbrl run --method pt --scale tiny` with `args` after.
+fn pt_tiny(args: &[&str]) -> std::process::Output {
+    let mut all = vec!["run", "--method", "pt", "--scale", "tiny"];
+    all.extend_from_slice(args);
+    pbrl(&all)
+}
+
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
@@ -153,33 +160,13 @@ fn settings_overrides_are_checked_saved_and_shown() {
     let out = tmp.path().to_str().unwrap();
     let file = tmp.path().join("settings.json");
     std::fs::write(&file, r#"{ "iql_step": 5 }"#).unwrap();
-    let o = pbrl(&[
-        "run",
-        "--method",
-        "pt",
-        "--scale",
-        "tiny",
-        "--settings",
-        file.to_str().unwrap(),
-        "--out",
-        out,
-    ]);
+    let o = pt_tiny(&["--settings", file.to_str().unwrap(), "--out", out]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("settings.json") && err.contains("iql_step"),
         "{err}"
     );
-    let o = pbrl(&[
-        "run",
-        "--method",
-        "pt",
-        "--scale",
-        "tiny",
-        "--segment-length",
-        "1",
-        "--out",
-        out,
-    ]);
+    let o = pt_tiny(&["--segment-length", "1", "--out", out]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("segment_length") && err.contains("found 1"),
@@ -195,12 +182,7 @@ fn settings_overrides_are_checked_saved_and_shown() {
     // The file sets one knob, a flag another (and wins where both do); the run directory's
     // config and result carry them, and the report names them in its header.
     std::fs::write(&file, r#"{ "iql_steps": 50, "segment_length": 12 }"#).unwrap();
-    let o = pbrl(&[
-        "run",
-        "--method",
-        "pt",
-        "--scale",
-        "tiny",
+    let o = pt_tiny(&[
         "--settings",
         file.to_str().unwrap(),
         "--segment-length",
@@ -223,17 +205,7 @@ fn settings_overrides_are_checked_saved_and_shown() {
     // Two directories of one method at two settings: a row for each, named by what differs.
     let other = tmp.path().join("other");
     let other = other.to_str().unwrap();
-    let o = pbrl(&[
-        "run",
-        "--method",
-        "pt",
-        "--scale",
-        "tiny",
-        "--settings",
-        file.to_str().unwrap(),
-        "--out",
-        other,
-    ]);
+    let o = pt_tiny(&["--settings", file.to_str().unwrap(), "--out", other]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let o = pbrl(&["report", "--dir", out, "--dir", other]);
     let table = String::from_utf8_lossy(&o.stdout);

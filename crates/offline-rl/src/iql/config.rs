@@ -1,6 +1,6 @@
 //! IQL's settings: the paper's defaults, the presets per benchmark, validation.
 
-use nn_kernels::Precision;
+use nn_kernels::{ComputeDevice, Precision};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -61,6 +61,10 @@ pub struct IqlConfig {
     /// omitted from saved configs when fp32, so configs written before it read the same.
     #[serde(skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
+    /// Where the agents train: `cpu` (the fused kernels) or `cuda:N` (candle's ops composed,
+    /// the same losses and minibatches); omitted from saved configs when `cpu`.
+    #[serde(skip_serializing_if = "ComputeDevice::is_cpu")]
+    pub device: ComputeDevice,
 }
 
 impl Default for IqlConfig {
@@ -85,6 +89,7 @@ impl Default for IqlConfig {
             normalize_observations: false,
             seed: 0,
             precision: Precision::Fp32,
+            device: ComputeDevice::Cpu,
         }
     }
 }
@@ -181,6 +186,15 @@ impl IqlConfig {
         }
         if self.steps == 0 {
             return fail("steps", "must be at least 1, found 0".into());
+        }
+        if !self.device.is_cpu() && !self.precision.is_fp32() {
+            return fail(
+                "precision",
+                format!(
+                    "bf16 is a CPU kernel path; on device {} use fp32",
+                    self.device
+                ),
+            );
         }
         Ok(())
     }

@@ -16,6 +16,7 @@ mod agent;
 mod checkpoint;
 mod config;
 mod data;
+mod device;
 mod policy;
 
 pub use agent::{advantage_weight, agent_seed, expectile_loss, IqlLosses};
@@ -48,6 +49,8 @@ pub struct Iql {
     agents: Vec<Agent>,
     step: u64,
     threads: usize,
+    /// The candle path (`config.device` not the CPU, or [`Iql::use_candle_device`]).
+    device: Option<device::DeviceRun>,
 }
 
 impl Iql {
@@ -80,14 +83,47 @@ impl Iql {
             .iter()
             .map(|&s| Agent::new(&config, data.obs_dim, data.act_dim, s))
             .collect();
-        Ok(Self {
+        let device = match config.device {
+            nn_kernels::ComputeDevice::Cpu => None,
+            d => Some(d.candle().map_err(|problem| Error::Config {
+                config: "iql",
+                field: "device",
+                problem,
+            })?),
+        };
+        let mut iql = Self {
             config,
             data,
             agent_seeds,
             agents,
             step: 0,
             threads: 1,
-        })
+            device: None,
+        };
+        if let Some(d) = device {
+            iql.use_candle_device(d)?;
+        }
+        Ok(iql)
+    }
+
+    /// Trains on candle's own ops, composed, on `device` from here on: the path a CUDA GPU
+    /// runs (`config.device`), here on any candle device (on the CPU it checks that path
+    /// against the fused kernels). The same losses on the same minibatches; the numbers
+    /// differ from the fused path's only by rounding.
+    pub fn use_candle_device(&mut self, device: candle_core::Device) -> Result<()> {
+        if !self.config.precision.is_fp32() {
+            return Err(Error::Config {
+                config: "iql",
+                field: "precision",
+                problem: "bf16 is a CPU kernel path; candle's composed path runs fp32".into(),
+            });
+        }
+        self.device = Some(device::DeviceRun {
+            device,
+            data: None,
+            agents: None,
+        });
+        Ok(())
     }
 
     /// Steps the agents on `threads` threads (1, the default: on the calling thread).
@@ -140,6 +176,9 @@ impl Iql {
     /// synchronisation between steps: a thread takes any agent that is free, runs a chunk
     /// of its steps and moves on, so `K` agents keep both cores busy even when `K` is odd.
     fn run_steps(&mut self, n: u64) -> Result<Vec<AgentLosses>> {
+        if self.device.is_some() {
+            return self.run_steps_on_device(n);
+        }
         const CHUNK: u64 = 16;
         let (data, cfg, step0) = (&self.data, &self.config, self.step);
         let shared = data.rewards.len() == 1;

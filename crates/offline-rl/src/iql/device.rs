@@ -1,0 +1,342 @@
+//! IQL's step on candle's own ops, composed, on any candle device (a CUDA GPU; the CPU for
+//! checking it against the fused kernels).
+//!
+//! The host [`Agent`] stays the one copy of an agent's state that everything else reads
+//! (policies, values, checkpoints, resume): a [`DeviceAgent`] is built from it the first
+//! time it steps, keeps the networks, targets, moments and data on the device between
+//! calls, and writes them back into the host agent after every call of
+//! [`Iql::steps`](crate::OfflineAlgorithm::steps). The minibatch indices come from the host
+//! agent's own stream, so both paths train on the same transitions in the same order; the
+//! losses are those of [`Agent::step`] (the module docs), differentiated by candle's
+//! autograd instead of the hand-written backward passes.
+
+use candle_core::{DType, Device, Tensor, Var};
+use nn_kernels::{Adam, AdamConfig, AdamState, StackedMlp};
+
+use super::*;
+
+/// One network stack on the device: every member's parameters in one flat variable laid out
+/// as [`StackedMlp`] lays them out (per member, per layer: weight `[in, out]`, then bias).
+struct DeviceNet {
+    params: Var,
+    widths: Vec<usize>,
+    members: usize,
+    per_member: usize,
+}
+
+impl DeviceNet {
+    fn new(net: &StackedMlp, device: &Device) -> Result<Self> {
+        let shape = net.shape();
+        Ok(Self {
+            params: Var::from_slice(net.params(), net.params().len(), device)?,
+            widths: shape.widths(),
+            members: net.members(),
+            per_member: net.params_per_member(),
+        })
+    }
+
+    /// Each member's output `[rows, out]` for input `x` `[rows, in]`, with the parameters
+    /// `p` (this stack's variable, or a detached copy of the same layout: the targets).
+    fn forward(&self, p: &Tensor, x: &Tensor) -> Result<Vec<Tensor>> {
+        let layers = self.widths.len() - 1;
+        (0..self.members)
+            .map(|m| {
+                let mut at = m * self.per_member;
+                let mut h = x.clone();
+                for l in 0..layers {
+                    let (i, o) = (self.widths[l], self.widths[l + 1]);
+                    let w = p.narrow(0, at, i * o)?.reshape((i, o))?;
+                    let b = p.narrow(0, at + i * o, o)?;
+                    at += i * o + o;
+                    h = h.matmul(&w)?.broadcast_add(&b)?;
+                    if l + 1 < layers {
+                        h = h.relu()?;
+                    }
+                }
+                Ok(h)
+            })
+            .collect()
+    }
+}
+
+/// Adam's moments of one flat variable on the device: the update of `nn_kernels::Adam`.
+struct DeviceAdam {
+    config: AdamConfig,
+    t: u64,
+    m: Tensor,
+    v: Tensor,
+}
+
+impl DeviceAdam {
+    fn new(adam: &Adam, device: &Device) -> Result<Self> {
+        let s = adam.state();
+        Ok(Self {
+            config: AdamConfig::default(),
+            t: s.t,
+            m: Tensor::from_slice(&s.m, s.m.len(), device)?,
+            v: Tensor::from_slice(&s.v, s.v.len(), device)?,
+        })
+    }
+
+    /// `p -= lr/c₁ · m / (√(v/c₂) + ε)` after the moment updates.
+    fn step(&mut self, var: &Var, g: &Tensor, lr: f32) -> Result<()> {
+        let AdamConfig { beta1, beta2, eps } = self.config;
+        self.t += 1;
+        let t = self.t as i32;
+        let (c1, c2) = (1.0 - beta1.powi(t), 1.0 - beta2.powi(t));
+        self.m = ((&self.m * f64::from(beta1))? + (g * f64::from(1.0 - beta1))?)?;
+        self.v = ((&self.v * f64::from(beta2))? + (g.sqr()? * f64::from(1.0 - beta2))?)?;
+        let denom = ((&self.v * f64::from(1.0 / c2))?.sqrt()? + f64::from(eps))?;
+        let update = ((&self.m / denom)? * f64::from(lr / c1))?;
+        var.set(&(var.as_tensor() - update)?)?;
+        Ok(())
+    }
+
+    fn state(&self) -> Result<AdamState> {
+        Ok(AdamState {
+            t: self.t,
+            m: self.m.to_vec1()?,
+            v: self.v.to_vec1()?,
+        })
+    }
+}
+
+/// The training data on the device (observations already standardised, rewards normalised).
+pub(super) struct DeviceData {
+    obs: Tensor,
+    obs_act: Tensor,
+    next_obs: Tensor,
+    act: Tensor,
+    rewards: Vec<Tensor>,
+    not_done: Tensor,
+}
+
+impl DeviceData {
+    pub(super) fn new(data: &IqlData, device: &Device) -> Result<Self> {
+        let (n, od, ad) = (data.len(), data.obs_dim, data.act_dim);
+        let obs = Tensor::from_slice(&data.observations, (n, od), device)?;
+        let act = Tensor::from_slice(&data.actions, (n, ad), device)?;
+        Ok(Self {
+            obs_act: Tensor::cat(&[&obs, &act], 1)?,
+            next_obs: Tensor::from_slice(&data.next_observations, (n, od), device)?,
+            rewards: data
+                .rewards
+                .iter()
+                .map(|r| Tensor::from_slice(r, n, device))
+                .collect::<candle_core::Result<_>>()?,
+            not_done: Tensor::from_slice(&data.not_done, n, device)?,
+            obs,
+            act,
+        })
+    }
+}
+
+/// One agent's networks, targets and optimiser moments on the device.
+pub(super) struct DeviceAgent {
+    q: DeviceNet,
+    q_target: Tensor,
+    v: DeviceNet,
+    actor: DeviceNet,
+    log_std: Var,
+    opt_q: DeviceAdam,
+    opt_v: DeviceAdam,
+    opt_actor: DeviceAdam,
+    opt_log_std: DeviceAdam,
+}
+
+impl DeviceAgent {
+    /// The device copy of host agent `a`.
+    pub(super) fn new(a: &Agent, device: &Device) -> Result<Self> {
+        Ok(Self {
+            q: DeviceNet::new(&a.q, device)?,
+            q_target: Tensor::from_slice(a.q_target.params(), a.q_target.params().len(), device)?,
+            v: DeviceNet::new(&a.v, device)?,
+            actor: DeviceNet::new(&a.actor, device)?,
+            log_std: Var::from_slice(&a.log_std, a.log_std.len(), device)?,
+            opt_q: DeviceAdam::new(&a.opt_q, device)?,
+            opt_v: DeviceAdam::new(&a.opt_v, device)?,
+            opt_actor: DeviceAdam::new(&a.opt_actor, device)?,
+            opt_log_std: DeviceAdam::new(&a.opt_log_std, device)?,
+        })
+    }
+
+    /// Writes the device state back into host agent `a`.
+    pub(super) fn write_back(&self, a: &mut Agent) -> Result<()> {
+        a.q.params_mut()
+            .copy_from_slice(&self.q.params.as_tensor().to_vec1::<f32>()?);
+        a.q_target
+            .params_mut()
+            .copy_from_slice(&self.q_target.to_vec1::<f32>()?);
+        a.v.params_mut()
+            .copy_from_slice(&self.v.params.as_tensor().to_vec1::<f32>()?);
+        a.actor
+            .params_mut()
+            .copy_from_slice(&self.actor.params.as_tensor().to_vec1::<f32>()?);
+        a.log_std = self.log_std.as_tensor().to_vec1()?;
+        let adam = AdamConfig::default();
+        a.opt_q = Adam::from_state(adam, self.opt_q.state()?);
+        a.opt_v = Adam::from_state(adam, self.opt_v.state()?);
+        a.opt_actor = Adam::from_state(adam, self.opt_actor.state()?);
+        a.opt_log_std = Adam::from_state(adam, self.opt_log_std.state()?);
+        Ok(())
+    }
+
+    /// One IQL step on the minibatch `idx` (`batch_size` row indices drawn from the host
+    /// agent's stream); the losses are read back only when `losses` is set (each read is a
+    /// device synchronisation).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn step(
+        &mut self,
+        data: &DeviceData,
+        column: usize,
+        idx: &Tensor,
+        cfg: &IqlConfig,
+        actor_lr: f32,
+        losses: bool,
+    ) -> Result<AgentLosses> {
+        let pick = |t: &Tensor| t.index_select(idx, 0);
+        let (obs, obs_act, next_obs, act) = (
+            pick(&data.obs)?,
+            pick(&data.obs_act)?,
+            pick(&data.next_obs)?,
+            pick(&data.act)?,
+        );
+        let rew = pick(&data.rewards[column])?;
+        let not_done = pick(&data.not_done)?;
+
+        // Targets from the networks as they are before this step.
+        let tq = self.q.forward(&self.q_target, &obs_act)?;
+        let target_q = tq[0].minimum(&tq[1])?.squeeze(1)?;
+        let next_v = self
+            .v
+            .forward(&self.v.params.as_tensor().detach(), &next_obs)?[0]
+            .squeeze(1)?;
+
+        // Value (expectile) loss and the advantage weights.
+        let v = self.v.forward(self.v.params.as_tensor(), &obs)?[0].squeeze(1)?;
+        let u = (&target_q - &v)?;
+        let u_fixed = u.detach();
+        let tau = f64::from(cfg.expectile);
+        // |τ − 1(u < 0)|: τ where u ≥ 0, 1 − τ where u < 0.
+        let expectile_w = (u_fixed.lt(0.0)?.to_dtype(DType::F32)? * (1.0 - 2.0 * tau))? + tau;
+        let value_loss = (expectile_w? * u.sqr()?)?.mean_all()?;
+        let weights = (u_fixed * f64::from(cfg.temperature))?
+            .exp()?
+            .minimum(f64::from(cfg.max_weight))?;
+
+        // Actor: advantage-weighted log-likelihood of the dataset actions.
+        let mean = self.actor.forward(self.actor.params.as_tensor(), &obs)?[0].tanh()?;
+        let log_std = self
+            .log_std
+            .as_tensor()
+            .clamp(cfg.log_std_min, cfg.log_std_max)?;
+        let inv_var = (&log_std * -2.0)?.exp()?;
+        let diff = (act - mean)?;
+        let logp = ((diff.sqr()?.broadcast_mul(&inv_var)? * -0.5)?
+            .broadcast_sub(&(log_std + f64::from(HALF_LN_2PI))?)?)
+        .sum(1)?;
+        let actor_loss = (&weights * logp)?.mean_all()?.neg()?;
+
+        // Critic: regression of both critics onto r + γ·(1 − d)·V(s′).
+        let y = (rew + (not_done * next_v)? * f64::from(cfg.discount))?;
+        let q = self.q.forward(self.q.params.as_tensor(), &obs_act)?;
+        let critic_loss = ((q[0].squeeze(1)? - &y)?.sqr()?.mean_all()?
+            + (q[1].squeeze(1)? - &y)?.sqr()?.mean_all()?)?;
+
+        // The three losses touch disjoint parameters: one backward pass serves them all.
+        let total = ((&value_loss + &actor_loss)? + &critic_loss)?;
+        let grads = total.backward()?;
+        let grad = |var: &Var| {
+            grads.get(var.as_tensor()).cloned().ok_or_else(|| {
+                Error::Training("IQL on the device: a parameter got no gradient".into())
+            })
+        };
+        let (g_v, g_actor, g_log_std, g_q) = (
+            grad(&self.v.params)?,
+            grad(&self.actor.params)?,
+            grad(&self.log_std)?,
+            grad(&self.q.params)?,
+        );
+        self.opt_v.step(&self.v.params, &g_v, cfg.value_lr)?;
+        self.opt_actor
+            .step(&self.actor.params, &g_actor, actor_lr)?;
+        self.opt_log_std.step(&self.log_std, &g_log_std, actor_lr)?;
+        self.opt_q.step(&self.q.params, &g_q, cfg.critic_lr)?;
+        let tau = f64::from(cfg.target_update);
+        self.q_target =
+            ((&self.q_target * (1.0 - tau))? + (self.q.params.as_tensor() * tau)?)?.detach();
+
+        if !losses {
+            return Ok(AgentLosses::default());
+        }
+        let scalar = |t: &Tensor| -> Result<f32> { Ok(t.to_scalar::<f32>()?) };
+        Ok(AgentLosses {
+            value: scalar(&value_loss)?,
+            critic: scalar(&critic_loss)?,
+            actor: scalar(&actor_loss)?,
+            mean_weight: scalar(&weights.mean_all()?)?,
+        })
+    }
+}
+
+/// The candle path of a run: its device, the data there and each agent's device copy
+/// (built when first needed, so a resumed run starts from the loaded host agents).
+pub(super) struct DeviceRun {
+    pub(super) device: Device,
+    pub(super) data: Option<DeviceData>,
+    pub(super) agents: Option<Vec<DeviceAgent>>,
+}
+
+impl std::fmt::Debug for DeviceRun {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeviceRun")
+            .field("device", &self.device)
+            .field("uploaded", &self.agents.is_some())
+            .finish()
+    }
+}
+
+impl Iql {
+    /// `n` steps of every agent on the candle path, one agent after another; the host
+    /// agents hold the result afterwards.
+    pub(super) fn run_steps_on_device(&mut self, n: u64) -> Result<Vec<AgentLosses>> {
+        let (cfg, step0) = (&self.config, self.step);
+        let run = self
+            .device
+            .as_mut()
+            .expect("run_steps_on_device without a device");
+        if run.data.is_none() {
+            run.data = Some(DeviceData::new(&self.data, &run.device)?);
+        }
+        if run.agents.is_none() {
+            run.agents = Some(
+                self.agents
+                    .iter()
+                    .map(|a| DeviceAgent::new(a, &run.device))
+                    .collect::<Result<_>>()?,
+            );
+        }
+        let (data, agents) = (
+            run.data.as_ref().expect("uploaded above"),
+            run.agents.as_mut().expect("uploaded above"),
+        );
+        let shared = self.data.rewards.len() == 1;
+        let rows = self.data.len();
+        let b = cfg.batch_size;
+        let mut out = Vec::with_capacity(agents.len());
+        for (k, (host, dev)) in self.agents.iter_mut().zip(agents.iter_mut()).enumerate() {
+            let column = if shared { 0 } else { k };
+            let mut last = AgentLosses::default();
+            for t in 0..n {
+                let idx: Vec<u32> = (0..b).map(|_| host.rng.index(rows) as u32).collect();
+                let idx = Tensor::from_vec(idx, b, &run.device)?;
+                let lr = actor_lr(cfg, step0 + t);
+                last = dev.step(data, column, &idx, cfg, lr, t + 1 == n)?;
+            }
+            dev.write_back(host)?;
+            out.push(last);
+        }
+        self.step += n;
+        Ok(out)
+    }
+}
