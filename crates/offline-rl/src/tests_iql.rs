@@ -525,3 +525,85 @@ fn the_composed_path_resumes_from_a_checkpoint_and_refuses_bf16() {
         assert!(e.contains("device") && e.contains("--features cuda"), "{e}");
     }
 }
+
+/// How far `steps` steps of the composed candle path on `device` end from the fused
+/// kernels' (two agents, the same seeds): the largest relative difference of the last
+/// step's losses, and the largest absolute difference of the policies' actions (in
+/// [−1, 1]) at a few observations.
+pub(crate) fn composed_divergence(device: candle_core::Device, steps: u64) -> (f32, f32) {
+    let ds = PointNav::dataset(20, 5);
+    let config = IqlConfig {
+        hidden: vec![64, 64],
+        batch_size: 64,
+        normalize_observations: true,
+        ..small_config()
+    };
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let mut fused = Iql::new(config.clone(), data.clone(), 2).unwrap();
+    let mut composed = Iql::new(config, data, 2).unwrap();
+    composed.use_candle_device(device).unwrap();
+    let (f, c) = (fused.steps(steps).unwrap(), composed.steps(steps).unwrap());
+    let rel = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / x.abs().max(y.abs()).max(1e-3))
+            .fold(0.0f32, f32::max)
+    };
+    let losses = [
+        rel(&f.value, &c.value),
+        rel(&f.critic, &c.critic),
+        rel(&f.actor, &c.actor),
+    ]
+    .into_iter()
+    .fold(0.0f32, f32::max);
+    let mut actions = 0.0f32;
+    for obs in [[0.3, -0.2], [-0.8, 0.5], [0.0, 0.9]] {
+        for k in 0..2 {
+            let (a, b) = (
+                fused.policy(k).act(&obs).unwrap(),
+                composed.policy(k).act(&obs).unwrap(),
+            );
+            for (x, y) in a.iter().zip(&b) {
+                actions = actions.max((x - y).abs());
+            }
+        }
+    }
+    (losses, actions)
+}
+
+/// The bound on [`composed_divergence`] after 1 000 steps: two paths that differ only in the
+/// order of fp32 sums (the composed path on the CPU against the fused kernels) measured
+/// 0.0071 on the losses and 0.0032 on the actions there (1.1e-6 and 8e-8 after 60 steps,
+/// 3e-5 and 7e-7 after 300: rounding grows through training, it does not stay at 1e-7).
+/// A GPU's rounding differs from the CPU's by the same order, so it gets the same bound:
+/// about 7× and 9× the CPU measurement.
+const DIVERGENCE_AT_1000: (f32, f32) = (5e-2, 3e-2);
+
+#[test]
+fn the_composed_path_stays_within_its_bound_over_1000_steps_on_the_cpu() {
+    let (losses, actions) = composed_divergence(candle_core::Device::Cpu, 1000);
+    assert!(
+        losses <= DIVERGENCE_AT_1000.0 && actions <= DIVERGENCE_AT_1000.1,
+        "losses {losses}, actions {actions}"
+    );
+}
+
+#[cfg(feature = "cuda")]
+#[test]
+fn iql_on_cuda_stays_within_the_bound_of_the_fused_cpu_kernels_over_1000_steps() {
+    let device = match candle_core::Device::new_cuda(0) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("no CUDA device ({e}): skipped");
+            return;
+        }
+    };
+    let (losses, actions) = composed_divergence(device, 1000);
+    eprintln!(
+        "cuda:0 against the fused CPU kernels after 1000 steps: losses {losses}, actions {actions}"
+    );
+    assert!(
+        losses <= DIVERGENCE_AT_1000.0 && actions <= DIVERGENCE_AT_1000.1,
+        "losses {losses}, actions {actions}"
+    );
+}

@@ -315,7 +315,12 @@ pub fn learn_reward_with(
     let mut net = settings.reward_net.clone();
     net.max_episode_steps = task.horizon();
     net.precision = settings.precision;
-    let mut model = TransformerRewardModel::new(
+    let device = settings.device.candle().map_err(|problem| Error::Config {
+        config: "settings",
+        field: "device",
+        problem,
+    })?;
+    let mut model = TransformerRewardModel::on_device(
         NeuralConfig {
             net,
             members,
@@ -329,6 +334,7 @@ pub fn learn_reward_with(
         },
         dataset.obs_dim(),
         dataset.act_dim(),
+        device,
     )?;
     if session.is_some() && (recorded.is_some() || matches!(queries, QuerySpec::Oprl { .. })) {
         return Err(Error::Config {
@@ -581,6 +587,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         seed: derive(spec.seed, 3),
         normalize_observations: settings.iql_normalize_observations,
         precision: settings.precision,
+        device: settings.device,
         ..spec.task.iql(learned.is_none())
     };
     let source = match &learned {

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use envs::sim::MetaWorldDatagenConfig;
-use nn_kernels::Precision;
+use nn_kernels::{ComputeDevice, Precision};
 use pref_model::TransformerConfig;
 use query_strategy::RetrainSchedule;
 
@@ -96,6 +96,11 @@ pub struct ScaleSettings {
     /// the same.
     #[serde(default, skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
+    /// Where IQL and the reward model train: `cpu` (the fused kernels) or `cuda:N` (candle's
+    /// ops composed on a GPU). Omitted from result files when `cpu`, so files written before
+    /// it read the same.
+    #[serde(default, skip_serializing_if = "ComputeDevice::is_cpu")]
+    pub device: ComputeDevice,
     /// Where the datasets a user has are read from (the AntMaze tasks: D4RL files or a
     /// Minari datasets root; see `oprl_baselines::antmaze`). Omitted from result files when
     /// unset.
@@ -135,7 +140,8 @@ impl ScaleSettings {
             batch_pairs,
             oprl_fit_steps,
             relabel,
-            precision
+            precision,
+            device
         );
         if let Some(l) = &o.labels {
             self.labels = Some(l.clone());
@@ -167,6 +173,15 @@ impl ScaleSettings {
         };
         if self.dataset_episodes == 0 {
             return fail("dataset_episodes", "must be at least 1, found 0".into());
+        }
+        if !self.device.is_cpu() && !self.precision.is_fp32() {
+            return fail(
+                "precision",
+                format!(
+                    "bf16 is a CPU kernel path; on device {} use fp32",
+                    self.device
+                ),
+            );
         }
         if self.metaworld_noise.is_empty()
             || self
@@ -279,6 +294,9 @@ pub struct SettingsOverride {
     /// Arithmetic of the matrix products.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub precision: Option<Precision>,
+    /// Where the learners train.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub device: Option<ComputeDevice>,
     /// Where user datasets (AntMaze) are read from.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub data_dir: Option<std::path::PathBuf>,
@@ -354,6 +372,7 @@ impl Scale {
                 max_pool: Some(2000),
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
+                device: ComputeDevice::Cpu,
                 data_dir: None,
                 labels: None,
             },
@@ -413,6 +432,7 @@ impl Scale {
                 max_pool: None,
                 relabel: RelabelMode::Blocks,
                 precision: Precision::Fp32,
+                device: ComputeDevice::Cpu,
                 data_dir: None,
                 labels: None,
             },
@@ -482,6 +502,28 @@ mod tests {
             .unwrap()
             .contains(r#""precision":"bf16""#));
         assert!(serde_json::from_str::<SettingsOverride>(r#"{"precision": "fp16"}"#).is_err());
+    }
+
+    #[test]
+    fn device_is_a_setting_old_files_read_as_cpu_and_bf16_stays_on_the_cpu() {
+        let base = Scale::Cpu.settings();
+        let text = serde_json::to_string(&base).unwrap();
+        assert!(!text.contains("device"), "cpu is omitted: {text}");
+        let o: SettingsOverride = serde_json::from_str(r#"{"device": "cuda:1"}"#).unwrap();
+        assert_eq!(o.describe(), "device=\"cuda:1\"");
+        let s = base.clone().with(&o).unwrap();
+        assert_eq!(s.device, ComputeDevice::Cuda(1));
+        assert!(serde_json::to_string(&s)
+            .unwrap()
+            .contains(r#""device":"cuda:1""#));
+        let e = serde_json::from_str::<SettingsOverride>(r#"{"device": "gpu"}"#).unwrap_err();
+        assert!(e.to_string().contains("cuda:N"), "{e}");
+        let both = SettingsOverride {
+            precision: Some(Precision::Bf16),
+            ..o
+        };
+        let e = base.with(&both).unwrap_err().to_string();
+        assert!(e.contains("precision") && e.contains("cuda:1"), "{e}");
     }
 
     #[test]

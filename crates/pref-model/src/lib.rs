@@ -84,5 +84,7 @@ pub use transformer::{TokenOrder, TransformerConfig, TransformerNet, Transformer
 
 #[cfg(test)]
 mod test_support;
+#[cfg(all(test, feature = "cuda"))]
+mod tests_cuda;
 #[cfg(test)]
 mod tests_neural;

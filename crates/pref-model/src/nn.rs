@@ -324,18 +324,6 @@ pub fn softmax_with_bias(logits: &Tensor, bias: &Tensor) -> Result<Tensor> {
     )
 }
 
-/// The device every model uses: CUDA device 0 with the `cuda` feature when one is present,
-/// else the CPU.
-pub fn default_device() -> Device {
-    #[cfg(feature = "cuda")]
-    {
-        if let Ok(d) = Device::new_cuda(0) {
-            return d;
-        }
-    }
-    Device::Cpu
-}
-
 /// Copies a `[rows, cols]` slice into a `[1, rows, cols]` tensor broadcast to `M` members.
 pub fn shared_input(
     data: &[f32],

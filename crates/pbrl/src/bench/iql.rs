@@ -49,16 +49,32 @@ pub(super) fn iql_agents(
     Ok(offline_rl::Iql::new(config, data, agents)?)
 }
 
-/// Seconds per step of `agents` batched IQL agents, after `warmup` steps.
+/// Where a timed IQL run steps: the fused kernels, or candle's composed ops on a device.
+#[derive(Debug, Clone)]
+pub(super) enum IqlPath {
+    /// The fused kernels at a precision.
+    Fused(Precision),
+    /// candle's ops, composed, on this device (fp32).
+    Composed(candle_core::Device),
+}
+
+/// Seconds per step of `agents` batched IQL agents on `path`, after a warm-up.
 pub(super) fn iql_seconds_per_step(
     agents: usize,
     threads: usize,
     ds: &OfflineDataset,
     steps: usize,
-    precision: Precision,
+    path: IqlPath,
 ) -> anyhow::Result<f64> {
     use offline_rl::OfflineAlgorithm;
-    let mut iql = iql_agents(agents, ds, 1, precision)?;
+    let mut iql = match path {
+        IqlPath::Fused(precision) => iql_agents(agents, ds, 1, precision)?,
+        IqlPath::Composed(device) => {
+            let mut iql = iql_agents(agents, ds, 1, Precision::Fp32)?;
+            iql.use_candle_device(device)?;
+            iql
+        }
+    };
     iql.set_threads(threads);
     for _ in 0..steps.div_ceil(10).max(3) {
         iql.step()?;
@@ -97,25 +113,43 @@ pub(super) fn pytorch_iql_reference(steps: usize) -> Option<TorchIql> {
 /// `pbrl bench iql`: updates/s at the Meta-World sizes for K = 1 and K batched agents, the
 /// same K run sequentially, two single-threaded agents on two cores, the FLOP rate against
 /// the machine's sgemm rate, and the PyTorch reference when `torch` is importable.
-pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
+///
+/// candle's composed path (the one a GPU runs) is timed at K = 1 on candle's CPU device,
+/// and on `device` when one is named.
+pub fn iql(
+    steps: usize,
+    agents: usize,
+    device: Option<nn_kernels::ComputeDevice>,
+) -> anyhow::Result<String> {
+    let other = match device {
+        Some(d) if !d.is_cpu() => Some((d, d.candle().map_err(anyhow::Error::msg)?)),
+        _ => None,
+    };
     let ds = synthetic_dataset(20, 7)?;
     let gflops = nn_kernels::measure_sgemm_gflops(1024, 1.0);
     let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
     // Three interleaved rounds, medians: this VM's speed drifts by ±20% over a minute.
     let kn = steps.div_ceil(agents).max(20);
-    let fp32 = Precision::Fp32;
+    let fp32 = IqlPath::Fused(Precision::Fp32);
+    let bf16 = IqlPath::Fused(Precision::Bf16);
     let path = nn_kernels::kernel_path();
     let (mut t1s, mut tks, mut tk2s, mut twos) = (vec![], vec![], vec![], vec![]);
-    let (mut b1s, mut bks) = (vec![], vec![]);
+    let (mut b1s, mut bks, mut c1s, mut d1s) = (vec![], vec![], vec![], vec![]);
     for _ in 0..3 {
-        t1s.push(iql_seconds_per_step(1, 1, &ds, steps, fp32)?);
-        b1s.push(iql_seconds_per_step(1, 1, &ds, steps, Precision::Bf16)?);
-        tks.push(iql_seconds_per_step(agents, 1, &ds, kn, fp32)?);
-        bks.push(iql_seconds_per_step(agents, 1, &ds, kn, Precision::Bf16)?);
-        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn, fp32)?);
+        t1s.push(iql_seconds_per_step(1, 1, &ds, steps, fp32.clone())?);
+        b1s.push(iql_seconds_per_step(1, 1, &ds, steps, bf16.clone())?);
+        let composed = IqlPath::Composed(candle_core::Device::Cpu);
+        c1s.push(iql_seconds_per_step(1, 1, &ds, steps, composed)?);
+        if let Some((_, d)) = &other {
+            let on_device = IqlPath::Composed(d.clone());
+            d1s.push(iql_seconds_per_step(1, 1, &ds, steps, on_device)?);
+        }
+        tks.push(iql_seconds_per_step(agents, 1, &ds, kn, fp32.clone())?);
+        bks.push(iql_seconds_per_step(agents, 1, &ds, kn, bf16.clone())?);
+        tk2s.push(iql_seconds_per_step(agents, 2, &ds, kn, fp32.clone())?);
         let per_thread = std::thread::scope(|s| -> anyhow::Result<Vec<f64>> {
             let handles: Vec<_> = (0..2)
-                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps, fp32)))
+                .map(|_| s.spawn(|| iql_seconds_per_step(1, 1, &ds, steps, fp32.clone())))
                 .collect();
             handles
                 .into_iter()
@@ -133,7 +167,7 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         median(&mut tk2s),
         median(&mut twos),
     );
-    let (b1, bk) = (median(&mut b1s), median(&mut bks));
+    let (b1, bk, c1) = (median(&mut b1s), median(&mut bks), median(&mut c1s));
     let mut r = String::new();
     writeln!(r, "IQL update at Meta-World sizes: obs {OBS}, act {ACT}, batch 256, 2x256 ReLU, twin Q + V + actor")?;
     writeln!(
@@ -186,7 +220,24 @@ pub fn iql(steps: usize, agents: usize) -> anyhow::Result<String> {
         agents as f64 / bk,
     )?;
     row(&mut r, "2 x (K = 1), one agent per core", two_core)?;
+    row(
+        &mut r,
+        "K = 1, candle's composed ops on the CPU (the GPU path, here)",
+        1.0 / c1,
+    )?;
+    if let Some((d, _)) = &other {
+        row(
+            &mut r,
+            &format!("K = 1, candle's composed ops on {d}"),
+            1.0 / median(&mut d1s),
+        )?;
+    }
     writeln!(r)?;
+    writeln!(
+        r,
+        "fused kernels vs candle's composed ops, both on the CPU, K = 1: {:.2}x",
+        c1 / t1
+    )?;
     writeln!(
         r,
         "bf16 kernel path: {path} (PBRL_KERNELS caps it; fp32 means bf16 requests run in fp32); bf16 vs fp32, K = 1: {:.2}x, K = {agents} batched: {:.2}x",

@@ -43,6 +43,10 @@ pub enum BenchCommand {
         /// Agents of the batched run.
         #[arg(long, default_value_t = 5)]
         agents: usize,
+        /// Also time the composed candle path on this device (`cuda[:N]`; the path on
+        /// candle's CPU device is always timed beside the fused kernels).
+        #[arg(long)]
+        device: Option<nn_kernels::ComputeDevice>,
     },
 }
 
@@ -93,12 +97,16 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        BenchCommand::Iql { steps, agents } => {
+        BenchCommand::Iql {
+            steps,
+            agents,
+            device,
+        } => {
             anyhow::ensure!(
                 *steps >= 1 && *agents >= 1,
                 "--steps and --agents must be at least 1"
             );
-            say!("{}", crate::bench::iql(*steps, *agents)?);
+            say!("{}", crate::bench::iql(*steps, *agents, *device)?);
             Ok(())
         }
         BenchCommand::RewardModel(a) => {

@@ -55,6 +55,10 @@ pub struct SettingsArgs {
     /// the CPU has it; results record the kernel path).
     #[arg(long)]
     pub precision: Option<nn_kernels::Precision>,
+    /// Where IQL and the reward models train: `cpu` (the fused kernels) or `cuda[:N]`
+    /// (candle's ops on GPU N; a build with `--features cuda`).
+    #[arg(long)]
+    pub device: Option<nn_kernels::ComputeDevice>,
     /// Where the datasets you have are read from: for the AntMaze tasks (`pbrl table 2`),
     /// `antmaze-umaze-v2.hdf5` …, D4RL's download names (`Ant_maze_u-maze_…_sparse_fixed.hdf5`),
     /// or a Minari datasets root holding `D4RL/antmaze/umaze-v1` … (`~/.minari/datasets`).
@@ -111,7 +115,8 @@ impl SettingsArgs {
             eval_episodes => eval_episodes,
             eval_until_success => eval_until_success,
             dataset_episodes => dataset_episodes,
-            precision => precision
+            precision => precision,
+            device => device
         );
         if let Some(dir) = &self.data_dir {
             // Absolute, so that cells computed elsewhere (a cluster's array tasks) find it.

@@ -17,7 +17,7 @@ use crate::model::{
     check_batch, EnsembleLearner, EnsembleRewardModel, FitReport, PreferenceLearner,
     RewardAggregate, RewardModel, RewardStats,
 };
-use crate::nn::{default_device, Params};
+use crate::nn::Params;
 
 mod train;
 pub use train::{LrSchedule, TrainConfig};
@@ -146,9 +146,9 @@ struct LabelWeights {
 }
 
 impl<N: MemberNet> NeuralRewardModel<N> {
-    /// A freshly initialised model on the default device.
+    /// A freshly initialised model on the CPU (the fused kernels).
     pub fn new(config: NeuralConfig<N::Config>, obs_dim: usize, act_dim: usize) -> Result<Self> {
-        Self::on_device(config, obs_dim, act_dim, default_device())
+        Self::on_device(config, obs_dim, act_dim, Device::Cpu)
     }
 
     /// A freshly initialised model on `device`.
