@@ -315,11 +315,7 @@ pub fn learn_reward_with(
     let mut net = settings.reward_net.clone();
     net.max_episode_steps = task.horizon();
     net.precision = settings.precision;
-    let device = settings.device.candle().map_err(|problem| Error::Config {
-        config: "settings",
-        field: "device",
-        problem,
-    })?;
+    let device = settings.candle_device()?;
     let mut model = TransformerRewardModel::on_device(
         NeuralConfig {
             net,
@@ -557,6 +553,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
     spec.method.validate()?;
     let start = Instant::now();
     let settings = spec.settings()?;
+    settings.candle_device()?;
     if let Some(d) = dir {
         std::fs::create_dir_all(d).map_err(|source| Error::Io {
             path: d.to_path_buf(),

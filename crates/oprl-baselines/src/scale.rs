@@ -118,6 +118,16 @@ impl ScaleSettings {
         self.window_stride.unwrap_or(self.segment_length / 2).max(1)
     }
 
+    /// The candle device of [`ScaleSettings::device`], or an error saying why this build or
+    /// machine cannot give it (checked before a cell does any work).
+    pub fn candle_device(&self) -> Result<candle_core::Device> {
+        self.device.candle().map_err(|problem| Error::Config {
+            config: "settings",
+            field: "device",
+            problem,
+        })
+    }
+
     /// These settings with `o`'s fields in place of theirs, checked.
     pub fn with(mut self, o: &SettingsOverride) -> Result<ScaleSettings> {
         macro_rules! set {

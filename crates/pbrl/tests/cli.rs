@@ -172,6 +172,20 @@ fn settings_overrides_are_checked_saved_and_shown() {
         !o.status.success() && err.contains("segment_length") && err.contains("found 1"),
         "{err}"
     );
+    if !cfg!(feature = "cuda") {
+        // A device this build cannot give stops the cell before it writes anything.
+        let dir = tmp.path().join("on-gpu");
+        let o = pt_tiny(&["--device", "cuda:1", "--out", dir.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains("cuda:1") && err.contains("--features cuda"),
+            "{err}"
+        );
+        assert!(!dir.exists());
+    }
+    let o = pt_tiny(&["--device", "gpu"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("cuda:N"), "{err}");
     let o = pbrl(&["run", "--method", "pt", "--scale", "huge"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(

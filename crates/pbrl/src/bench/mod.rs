@@ -47,8 +47,9 @@ fn seconds_per_step<N: MemberNet>(
     ds: &OfflineDataset,
     labels: &PreferenceSet,
     steps: usize,
+    device: &candle_core::Device,
 ) -> anyhow::Result<f64> {
-    let mut model = bench_model::<N>(net.clone(), members, train(1, labels.len()))?;
+    let mut model = bench_model::<N>(net.clone(), members, train(1, labels.len()), device)?;
     model.fit(ds, labels)?;
     let t = Instant::now();
     model.fit(ds, labels)?;

@@ -25,7 +25,12 @@ pub fn opride_selection(members: usize) -> anyhow::Result<String> {
         max_episode_steps: EPISODE,
         ..TransformerConfig::small()
     };
-    let model = bench_model::<TransformerNet>(net, members, TrainConfig::default())?;
+    let model = bench_model::<TransformerNet>(
+        net,
+        members,
+        TrainConfig::default(),
+        &candle_core::Device::Cpu,
+    )?;
     let mut bases: Vec<usize> = aug.iter().map(|x| x.0).collect();
     bases.sort_unstable();
     bases.dedup();

@@ -17,7 +17,14 @@ pub(super) struct Family {
     name: &'static str,
     /// The model's name in `benches/reference/reward_step.py`.
     torch: &'static str,
-    run: fn(usize, &OfflineDataset, &PreferenceSet, usize, Precision) -> anyhow::Result<f64>,
+    run: fn(
+        usize,
+        &OfflineDataset,
+        &PreferenceSet,
+        usize,
+        Precision,
+        &candle_core::Device,
+    ) -> anyhow::Result<f64>,
     relabel: fn(&OfflineDataset) -> anyhow::Result<f64>,
 }
 
@@ -27,12 +34,13 @@ pub(super) fn mlp_step(
     l: &PreferenceSet,
     s: usize,
     precision: Precision,
+    device: &candle_core::Device,
 ) -> anyhow::Result<f64> {
     let c = MlpConfig {
         precision,
         ..MlpConfig::default()
     };
-    seconds_per_step::<MlpNet>(&c, m, ds, l, s)
+    seconds_per_step::<MlpNet>(&c, m, ds, l, s, device)
 }
 
 pub(super) fn pt_step(
@@ -41,13 +49,14 @@ pub(super) fn pt_step(
     l: &PreferenceSet,
     s: usize,
     precision: Precision,
+    device: &candle_core::Device,
 ) -> anyhow::Result<f64> {
     let c = TransformerConfig {
         max_episode_steps: EPISODE,
         precision,
         ..TransformerConfig::paper()
     };
-    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s, device)
 }
 
 pub(super) fn pt_cpu_step(
@@ -56,20 +65,22 @@ pub(super) fn pt_cpu_step(
     l: &PreferenceSet,
     s: usize,
     precision: Precision,
+    device: &candle_core::Device,
 ) -> anyhow::Result<f64> {
     let c = TransformerConfig {
         max_episode_steps: EPISODE,
         precision,
         ..TransformerConfig::small()
     };
-    seconds_per_step::<TransformerNet>(&c, m, ds, l, s)
+    seconds_per_step::<TransformerNet>(&c, m, ds, l, s, device)
 }
 
-/// A Meta-World-sized model of `members` members, seed 0.
+/// A Meta-World-sized model of `members` members, seed 0, on `device`.
 pub(super) fn bench_model<N: MemberNet>(
     net: N::Config,
     members: usize,
     train: TrainConfig,
+    device: &candle_core::Device,
 ) -> anyhow::Result<NeuralRewardModel<N>> {
     let config = NeuralConfig {
         net,
@@ -78,7 +89,12 @@ pub(super) fn bench_model<N: MemberNet>(
         aggregate: Default::default(),
         train,
     };
-    Ok(NeuralRewardModel::<N>::new(config, OBS, ACT)?)
+    Ok(NeuralRewardModel::<N>::on_device(
+        config,
+        OBS,
+        ACT,
+        device.clone(),
+    )?)
 }
 
 /// Transitions relabelled per second (blocks of 100 steps).
@@ -86,7 +102,7 @@ pub(super) fn relabel_speed<N: MemberNet>(
     net: N::Config,
     ds: &OfflineDataset,
 ) -> anyhow::Result<f64> {
-    let model = bench_model::<N>(net, 1, TrainConfig::default())?;
+    let model = bench_model::<N>(net, 1, TrainConfig::default(), &candle_core::Device::Cpu)?;
     let cfg = RelabelConfig {
         window: RelabelWindow::Blocks { length: 100 },
         chunk: 64,
@@ -194,7 +210,13 @@ pub fn reward_model(
     members: usize,
     only: Option<&str>,
     compile: bool,
+    device: Option<nn_kernels::ComputeDevice>,
 ) -> anyhow::Result<String> {
+    let other = match device {
+        Some(d) if !d.is_cpu() => Some((d, d.candle().map_err(anyhow::Error::msg)?)),
+        _ => None,
+    };
+    let cpu = candle_core::Device::Cpu;
     let elementwise = candle_elementwise_threads();
     let ds = synthetic_dataset(40, 1)?;
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
@@ -216,9 +238,14 @@ pub fn reward_model(
     );
     let _ = writeln!(
         out,
-        "| model | pairs × length | ours, 1 thread (s/step) | ours bf16, 1 thread | bf16 / fp32 speed-up | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled | PyTorch bf16 | PyTorch bf16 + compile | PyTorch eager / ours, 1 thread (range over rounds) | best PyTorch / ours bf16 |"
+        "| model | pairs × length | ours, 1 thread (s/step) | ours bf16, 1 thread | bf16 / fp32 speed-up | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled | PyTorch bf16 | PyTorch bf16 + compile | PyTorch eager / ours, 1 thread (range over rounds) | best PyTorch / ours bf16 |{}",
+        other.as_ref().map_or(String::new(), |(d, _)| format!(" ours on {d} (s/step) | ours 1 thread / {d} |"))
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|{}",
+        if other.is_some() { "---|---|" } else { "" }
+    );
     let families: Vec<&Family> = FAMILIES
         .iter()
         .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
@@ -232,14 +259,18 @@ pub fn reward_model(
             let (mut ones, mut alls, mut eagers, mut compileds, mut ratios) =
                 (vec![], vec![], vec![], vec![], vec![]);
             let (mut bf16s, mut t_bf16s, mut t_bf16cs) = (vec![], vec![], vec![]);
+            let mut gpus = vec![];
             let fp32 = Precision::Fp32;
             for _ in 0..rounds {
-                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32))??;
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32, &cpu))??;
                 ones.push(one);
                 bf16s.push(on_threads(1, || {
-                    (f.run)(1, &ds, &labels, steps, Precision::Bf16)
+                    (f.run)(1, &ds, &labels, steps, Precision::Bf16, &cpu)
                 })??);
-                alls.push((f.run)(1, &ds, &labels, steps, fp32)?);
+                alls.push((f.run)(1, &ds, &labels, steps, fp32, &cpu)?);
+                if let Some((_, d)) = &other {
+                    gpus.push((f.run)(1, &ds, &labels, steps, fp32, d)?);
+                }
                 if let Some(t) = pytorch_reward_reference(f.torch, pairs, length, steps, compile) {
                     eagers.push(t.eager);
                     ratios.push(t.eager / one);
@@ -281,9 +312,15 @@ pub fn reward_model(
                     ratios[ratios.len() - 1]
                 )
             };
+            let gpu = if gpus.is_empty() {
+                String::new()
+            } else {
+                let g = median(&mut gpus);
+                format!(" {g:.4} | {:.2}× |", one / g)
+            };
             let _ = writeln!(
                 out,
-                "| {} | {pairs} × {length} | {one:.4} | {bf16:.4} | {:.2}× | {all:.4} | {eager} | {compiled} | {t_bf16} | {t_bf16c} | {ratio} | {vs_best} |",
+                "| {} | {pairs} × {length} | {one:.4} | {bf16:.4} | {:.2}× | {all:.4} | {eager} | {compiled} | {t_bf16} | {t_bf16c} | {ratio} | {vs_best} |{gpu}",
                 f.name,
                 one / bf16,
             );
@@ -317,8 +354,8 @@ pub fn reward_model(
             let fp32 = Precision::Fp32;
             let (mut batched, mut sequential, mut ratios) = (vec![], vec![], vec![]);
             for _ in 0..rounds {
-                let b = on_threads(1, || (f.run)(members, &ds, &labels, steps, fp32))??;
-                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32))??;
+                let b = on_threads(1, || (f.run)(members, &ds, &labels, steps, fp32, &cpu))??;
+                let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32, &cpu))??;
                 let seq = one * members as f64;
                 batched.push(b);
                 sequential.push(seq);

@@ -71,6 +71,10 @@ pub struct RewardModelBenchArgs {
     /// Also write the Markdown report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also time each model's step on this device (`cuda[:N]`: candle's composed ops there),
+    /// a column beside the CPU's.
+    #[arg(long)]
+    pub device: Option<nn_kernels::ComputeDevice>,
 }
 
 /// Runs one benchmark and prints its report.
@@ -120,6 +124,7 @@ pub(super) fn run(cmd: &BenchCommand) -> anyhow::Result<()> {
                 a.members,
                 a.only.as_deref(),
                 a.torch_compile,
+                a.device,
             )?;
             say!("{report}");
             if let Some(path) = &a.out {
