@@ -15,40 +15,71 @@ use nn_kernels::{Adam, AdamConfig, AdamState, StackedMlp};
 
 use super::*;
 
-/// One network stack on the device: every member's parameters in one flat variable laid out
-/// as [`StackedMlp`] lays them out (per member, per layer: weight `[in, out]`, then bias).
+/// One network stack on the device: a weight `[in, out]` and a bias `[out]` per member and
+/// layer, in the order [`StackedMlp`] lays its flat parameters out (member by member, layer
+/// by layer, weight then bias), so the host vector is their concatenation.
 struct DeviceNet {
-    params: Var,
+    params: Vec<Var>,
     widths: Vec<usize>,
     members: usize,
-    per_member: usize,
+}
+
+/// Splits a flat vector in [`StackedMlp`]'s layout into per-layer tensors on `device`.
+fn split_layers(flat: &[f32], widths: &[usize], device: &Device) -> Result<Vec<Tensor>> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < flat.len() {
+        for p in widths.windows(2) {
+            let (i, o) = (p[0], p[1]);
+            out.push(Tensor::from_slice(&flat[at..at + i * o], (i, o), device)?);
+            out.push(Tensor::from_slice(
+                &flat[at + i * o..at + i * o + o],
+                o,
+                device,
+            )?);
+            at += i * o + o;
+        }
+    }
+    Ok(out)
+}
+
+/// The host vector of per-layer tensors (their concatenation).
+fn join_layers(tensors: &[Tensor]) -> Result<Vec<f32>> {
+    let mut out = Vec::new();
+    for t in tensors {
+        out.extend(t.flatten_all()?.to_vec1::<f32>()?);
+    }
+    Ok(out)
 }
 
 impl DeviceNet {
     fn new(net: &StackedMlp, device: &Device) -> Result<Self> {
-        let shape = net.shape();
+        let widths = net.shape().widths();
+        let params = split_layers(net.params(), &widths, device)?
+            .iter()
+            .map(Var::from_tensor)
+            .collect::<candle_core::Result<_>>()?;
         Ok(Self {
-            params: Var::from_slice(net.params(), net.params().len(), device)?,
-            widths: shape.widths(),
+            params,
+            widths,
             members: net.members(),
-            per_member: net.params_per_member(),
         })
     }
 
-    /// Each member's output `[rows, out]` for input `x` `[rows, in]`, with the parameters
-    /// `p` (this stack's variable, or a detached copy of the same layout: the targets).
-    fn forward(&self, p: &Tensor, x: &Tensor) -> Result<Vec<Tensor>> {
+    fn tensors(&self) -> Vec<Tensor> {
+        self.params.iter().map(|v| v.as_tensor().clone()).collect()
+    }
+
+    /// Each member's output `[rows, out]` for input `x` `[rows, in]`, with the layers `p`
+    /// (this stack's variables, or detached copies of the same layout: the targets).
+    fn forward(&self, p: &[Tensor], x: &Tensor) -> Result<Vec<Tensor>> {
         let layers = self.widths.len() - 1;
         (0..self.members)
             .map(|m| {
-                let mut at = m * self.per_member;
                 let mut h = x.clone();
                 for l in 0..layers {
-                    let (i, o) = (self.widths[l], self.widths[l + 1]);
-                    let w = p.narrow(0, at, i * o)?.reshape((i, o))?;
-                    let b = p.narrow(0, at + i * o, o)?;
-                    at += i * o + o;
-                    h = h.matmul(&w)?.broadcast_add(&b)?;
+                    let k = 2 * (m * layers + l);
+                    h = h.matmul(&p[k])?.broadcast_add(&p[k + 1])?;
                     if l + 1 < layers {
                         h = h.relu()?;
                     }
@@ -59,44 +90,61 @@ impl DeviceNet {
     }
 }
 
-/// Adam's moments of one flat variable on the device: the update of `nn_kernels::Adam`.
+/// Adam's moments of a list of variables on the device: the update of `nn_kernels::Adam`,
+/// its flat state split the way the variables split the parameters.
 struct DeviceAdam {
     config: AdamConfig,
     t: u64,
-    m: Tensor,
-    v: Tensor,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
 }
 
 impl DeviceAdam {
-    fn new(adam: &Adam, device: &Device) -> Result<Self> {
+    /// For a network's variables (`widths` their layers) or, with `widths` empty, one
+    /// variable of the state's length.
+    fn new(adam: &Adam, widths: &[usize], device: &Device) -> Result<Self> {
         let s = adam.state();
+        let split = |x: &[f32]| -> Result<Vec<Tensor>> {
+            if widths.is_empty() {
+                Ok(vec![Tensor::from_slice(x, x.len(), device)?])
+            } else {
+                split_layers(x, widths, device)
+            }
+        };
         Ok(Self {
             config: AdamConfig::default(),
             t: s.t,
-            m: Tensor::from_slice(&s.m, s.m.len(), device)?,
-            v: Tensor::from_slice(&s.v, s.v.len(), device)?,
+            m: split(&s.m)?,
+            v: split(&s.v)?,
         })
     }
 
-    /// `p -= lr/c₁ · m / (√(v/c₂) + ε)` after the moment updates.
-    fn step(&mut self, var: &Var, g: &Tensor, lr: f32) -> Result<()> {
+    /// `p -= lr/c₁ · m / (√(v/c₂) + ε)` after the moment updates, for every variable.
+    fn step(&mut self, vars: &[Var], grads: &[Tensor], lr: f32) -> Result<()> {
         let AdamConfig { beta1, beta2, eps } = self.config;
         self.t += 1;
         let t = self.t as i32;
         let (c1, c2) = (1.0 - beta1.powi(t), 1.0 - beta2.powi(t));
-        self.m = ((&self.m * f64::from(beta1))? + (g * f64::from(1.0 - beta1))?)?;
-        self.v = ((&self.v * f64::from(beta2))? + (g.sqr()? * f64::from(1.0 - beta2))?)?;
-        let denom = ((&self.v * f64::from(1.0 / c2))?.sqrt()? + f64::from(eps))?;
-        let update = ((&self.m / denom)? * f64::from(lr / c1))?;
-        var.set(&(var.as_tensor() - update)?)?;
+        for (((var, g), m), v) in vars
+            .iter()
+            .zip(grads)
+            .zip(self.m.iter_mut())
+            .zip(self.v.iter_mut())
+        {
+            *m = ((&*m * f64::from(beta1))? + (g * f64::from(1.0 - beta1))?)?;
+            *v = ((&*v * f64::from(beta2))? + (g.sqr()? * f64::from(1.0 - beta2))?)?;
+            let denom = ((&*v * f64::from(1.0 / c2))?.sqrt()? + f64::from(eps))?;
+            let update = ((&*m / denom)? * f64::from(lr / c1))?;
+            var.set(&(var.as_tensor() - update)?)?;
+        }
         Ok(())
     }
 
     fn state(&self) -> Result<AdamState> {
         Ok(AdamState {
             t: self.t,
-            m: self.m.to_vec1()?,
-            v: self.v.to_vec1()?,
+            m: join_layers(&self.m)?,
+            v: join_layers(&self.v)?,
         })
     }
 }
@@ -134,7 +182,7 @@ impl DeviceData {
 /// One agent's networks, targets and optimiser moments on the device.
 pub(super) struct DeviceAgent {
     q: DeviceNet,
-    q_target: Tensor,
+    q_target: Vec<Tensor>,
     v: DeviceNet,
     actor: DeviceNet,
     log_std: Var,
@@ -147,31 +195,32 @@ pub(super) struct DeviceAgent {
 impl DeviceAgent {
     /// The device copy of host agent `a`.
     pub(super) fn new(a: &Agent, device: &Device) -> Result<Self> {
+        let widths = |n: &StackedMlp| n.shape().widths();
         Ok(Self {
             q: DeviceNet::new(&a.q, device)?,
-            q_target: Tensor::from_slice(a.q_target.params(), a.q_target.params().len(), device)?,
+            q_target: split_layers(a.q_target.params(), &widths(&a.q_target), device)?,
             v: DeviceNet::new(&a.v, device)?,
             actor: DeviceNet::new(&a.actor, device)?,
             log_std: Var::from_slice(&a.log_std, a.log_std.len(), device)?,
-            opt_q: DeviceAdam::new(&a.opt_q, device)?,
-            opt_v: DeviceAdam::new(&a.opt_v, device)?,
-            opt_actor: DeviceAdam::new(&a.opt_actor, device)?,
-            opt_log_std: DeviceAdam::new(&a.opt_log_std, device)?,
+            opt_q: DeviceAdam::new(&a.opt_q, &widths(&a.q), device)?,
+            opt_v: DeviceAdam::new(&a.opt_v, &widths(&a.v), device)?,
+            opt_actor: DeviceAdam::new(&a.opt_actor, &widths(&a.actor), device)?,
+            opt_log_std: DeviceAdam::new(&a.opt_log_std, &[], device)?,
         })
     }
 
     /// Writes the device state back into host agent `a`.
     pub(super) fn write_back(&self, a: &mut Agent) -> Result<()> {
         a.q.params_mut()
-            .copy_from_slice(&self.q.params.as_tensor().to_vec1::<f32>()?);
+            .copy_from_slice(&join_layers(&self.q.tensors())?);
         a.q_target
             .params_mut()
-            .copy_from_slice(&self.q_target.to_vec1::<f32>()?);
+            .copy_from_slice(&join_layers(&self.q_target)?);
         a.v.params_mut()
-            .copy_from_slice(&self.v.params.as_tensor().to_vec1::<f32>()?);
+            .copy_from_slice(&join_layers(&self.v.tensors())?);
         a.actor
             .params_mut()
-            .copy_from_slice(&self.actor.params.as_tensor().to_vec1::<f32>()?);
+            .copy_from_slice(&join_layers(&self.actor.tensors())?);
         a.log_std = self.log_std.as_tensor().to_vec1()?;
         let adam = AdamConfig::default();
         a.opt_q = Adam::from_state(adam, self.opt_q.state()?);
@@ -207,13 +256,16 @@ impl DeviceAgent {
         // Targets from the networks as they are before this step.
         let tq = self.q.forward(&self.q_target, &obs_act)?;
         let target_q = tq[0].minimum(&tq[1])?.squeeze(1)?;
-        let next_v = self
+        let v_fixed: Vec<Tensor> = self
             .v
-            .forward(&self.v.params.as_tensor().detach(), &next_obs)?[0]
-            .squeeze(1)?;
+            .params
+            .iter()
+            .map(|p| p.as_tensor().detach())
+            .collect();
+        let next_v = self.v.forward(&v_fixed, &next_obs)?[0].squeeze(1)?;
 
         // Value (expectile) loss and the advantage weights.
-        let v = self.v.forward(self.v.params.as_tensor(), &obs)?[0].squeeze(1)?;
+        let v = self.v.forward(&self.v.tensors(), &obs)?[0].squeeze(1)?;
         let u = (&target_q - &v)?;
         let u_fixed = u.detach();
         let tau = f64::from(cfg.expectile);
@@ -225,7 +277,7 @@ impl DeviceAgent {
             .minimum(f64::from(cfg.max_weight))?;
 
         // Actor: advantage-weighted log-likelihood of the dataset actions.
-        let mean = self.actor.forward(self.actor.params.as_tensor(), &obs)?[0].tanh()?;
+        let mean = self.actor.forward(&self.actor.tensors(), &obs)?[0].tanh()?;
         let log_std = self
             .log_std
             .as_tensor()
@@ -239,7 +291,7 @@ impl DeviceAgent {
 
         // Critic: regression of both critics onto r + γ·(1 − d)·V(s′).
         let y = (rew + (not_done * next_v)? * f64::from(cfg.discount))?;
-        let q = self.q.forward(self.q.params.as_tensor(), &obs_act)?;
+        let q = self.q.forward(&self.q.tensors(), &obs_act)?;
         let critic_loss = ((q[0].squeeze(1)? - &y)?.sqr()?.mean_all()?
             + (q[1].squeeze(1)? - &y)?.sqr()?.mean_all()?)?;
 
@@ -251,20 +303,26 @@ impl DeviceAgent {
                 Error::Training("IQL on the device: a parameter got no gradient".into())
             })
         };
-        let (g_v, g_actor, g_log_std, g_q) = (
-            grad(&self.v.params)?,
-            grad(&self.actor.params)?,
-            grad(&self.log_std)?,
-            grad(&self.q.params)?,
+        let grads_of = |vars: &[Var]| vars.iter().map(grad).collect::<Result<Vec<_>>>();
+        let (g_v, g_actor, g_q) = (
+            grads_of(&self.v.params)?,
+            grads_of(&self.actor.params)?,
+            grads_of(&self.q.params)?,
         );
+        let g_log_std = grad(&self.log_std)?;
         self.opt_v.step(&self.v.params, &g_v, cfg.value_lr)?;
         self.opt_actor
             .step(&self.actor.params, &g_actor, actor_lr)?;
-        self.opt_log_std.step(&self.log_std, &g_log_std, actor_lr)?;
+        self.opt_log_std.step(
+            std::slice::from_ref(&self.log_std),
+            std::slice::from_ref(&g_log_std),
+            actor_lr,
+        )?;
         self.opt_q.step(&self.q.params, &g_q, cfg.critic_lr)?;
         let tau = f64::from(cfg.target_update);
-        self.q_target =
-            ((&self.q_target * (1.0 - tau))? + (self.q.params.as_tensor() * tau)?)?.detach();
+        for (t, p) in self.q_target.iter_mut().zip(&self.q.params) {
+            *t = ((&*t * (1.0 - tau))? + (p.as_tensor() * tau)?)?.detach();
+        }
 
         if !losses {
             return Ok(AgentLosses::default());

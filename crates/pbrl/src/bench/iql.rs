@@ -125,6 +125,8 @@ pub fn iql(
         Some(d) if !d.is_cpu() => Some((d, d.candle().map_err(anyhow::Error::msg)?)),
         _ => None,
     };
+    // The composed row is "one thread" as the others: candle's elementwise pool too.
+    let elementwise = candle_elementwise_threads();
     let ds = synthetic_dataset(20, 7)?;
     let gflops = nn_kernels::measure_sgemm_gflops(1024, 1.0);
     let flops = iql_step_flops(OBS, ACT, &[256, 256], 256);
@@ -138,8 +140,12 @@ pub fn iql(
     for _ in 0..3 {
         t1s.push(iql_seconds_per_step(1, 1, &ds, steps, fp32.clone())?);
         b1s.push(iql_seconds_per_step(1, 1, &ds, steps, bf16.clone())?);
+        // On one thread as the fused rows: candle's CPU ops would otherwise spread over
+        // every core (its rayon pool), which on a busy machine costs more than it gains.
         let composed = IqlPath::Composed(candle_core::Device::Cpu);
-        c1s.push(iql_seconds_per_step(1, 1, &ds, steps, composed)?);
+        c1s.push(on_threads(1, || {
+            iql_seconds_per_step(1, 1, &ds, steps, composed)
+        })??);
         if let Some((_, d)) = &other {
             let on_device = IqlPath::Composed(d.clone());
             d1s.push(iql_seconds_per_step(1, 1, &ds, steps, on_device)?);
@@ -177,7 +183,7 @@ pub fn iql(
     )?;
     writeln!(
         r,
-        "medians of 3 interleaved rounds; {steps} timed updates per K = 1 run, {kn} per agent for K = {agents}"
+        "medians of 3 interleaved rounds; {steps} timed updates per K = 1 run, {kn} per agent for K = {agents}; candle's elementwise pool: {elementwise} thread(s)"
     )?;
     writeln!(r)?;
     writeln!(
@@ -222,7 +228,7 @@ pub fn iql(
     row(&mut r, "2 x (K = 1), one agent per core", two_core)?;
     row(
         &mut r,
-        "K = 1, candle's composed ops on the CPU (the GPU path, here)",
+        "K = 1, one thread, candle's composed ops (the GPU path, on the CPU)",
         1.0 / c1,
     )?;
     if let Some((d, _)) = &other {
