@@ -25,7 +25,10 @@ pack() {
   local target="${CARGO_TARGET_DIR:-target/cuda}"
   CARGO_TARGET_DIR="$target" cargo build --release -p pbrl --features cuda
   mkdir -p "$DIST"
+  # Stripped and gzipped: what travels to the GPU machine is limited in size (the stripped
+  # pbrl alone is 65 MB, 17 MB gzipped).
   strip -o "$DIST/pbrl" "$target/release/pbrl"
+  gzip -f "$DIST/pbrl"
   # The two crates' unit-test binaries, with the CUDA-only tests compiled in.
   local json
   json="$(CARGO_TARGET_DIR="$target" cargo test --release -p offline-rl -p pref-model \
@@ -35,6 +38,7 @@ pack() {
     exe="$(printf '%s\n' "$json" | grep -o "\"executable\":\"[^\"]*/deps/${crate}-[^\"]*\"" \
       | head -1 | sed 's/"executable":"//; s/"$//')"
     strip -o "$DIST/${crate}-tests" "$exe"
+    gzip -f "$DIST/${crate}-tests"
   done
   ls -la "$DIST"
 }
@@ -42,6 +46,11 @@ pack() {
 run() {
   OUT="${OUT:-$DIST/out}"
   mkdir -p "$OUT"
+  local bin
+  bin="$(mktemp -d)"
+  for f in pbrl offline_rl-tests pref_model-tests; do
+    gunzip -c "$DIST/$f.gz" > "$bin/$f" && chmod +x "$bin/$f"
+  done
   local summary="$OUT/summary.txt"
   : > "$summary"
   step() {
@@ -62,18 +71,18 @@ run() {
     extra="$extra:$d"
   done
   export LD_LIBRARY_PATH="${LD_LIBRARY_PATH:-}$extra"
-  step libraries ldd "$DIST/pbrl"
+  step libraries ldd "$bin/pbrl"
   if grep -q "not found" "$OUT/libraries.log"; then
     echo "   missing libraries above: the steps below cannot load the binary" | tee -a "$summary"
   fi
-  step iql-test "$DIST/offline_rl-tests" --exact \
+  step iql-test "$bin/offline_rl-tests" --exact \
     tests_iql::iql_on_cuda_stays_within_the_bound_of_the_fused_cpu_kernels_over_1000_steps --nocapture
-  step reward-test "$DIST/pref_model-tests" --exact \
+  step reward-test "$bin/pref_model-tests" --exact \
     tests_cuda::reward_models_on_cuda_match_the_fused_cpu_kernels --nocapture
-  step bench-iql "$DIST/pbrl" bench iql --steps 300 --agents 5 --device cuda
-  step bench-reward "$DIST/pbrl" bench reward-model --steps 3 --rounds 2 --only pt --device cuda \
+  step bench-iql "$bin/pbrl" bench iql --steps 300 --agents 5 --device cuda
+  step bench-reward "$bin/pbrl" bench reward-model --steps 3 --rounds 2 --only pt --device cuda \
     --out "$OUT/bench-reward.md"
-  step maze-cell "$DIST/pbrl" run --method pt --task maze-medium --scale paper --device cuda \
+  step maze-cell "$bin/pbrl" run --method pt --task maze-medium --scale paper --device cuda \
     --iql-steps 20000 --steps-per-label 200 --eval-episodes 20 --out "$OUT/cells"
   echo "done; $summary" | tee -a "$summary"
 }
