@@ -26,6 +26,12 @@ impl ComputeDevice {
         *self == ComputeDevice::Cpu
     }
 
+    /// Why `precision` cannot run here, if it cannot: bf16 is a CPU kernel path.
+    pub fn precision_problem(&self, precision: crate::Precision) -> Option<String> {
+        (!self.is_cpu() && !precision.is_fp32())
+            .then(|| format!("bf16 is a CPU kernel path; on device {self} use fp32"))
+    }
+
     /// The candle device, or an error saying why it cannot be had (a build without the
     /// `cuda` feature, no such GPU, no driver).
     #[cfg(feature = "candle")]

@@ -184,14 +184,8 @@ impl ScaleSettings {
         if self.dataset_episodes == 0 {
             return fail("dataset_episodes", "must be at least 1, found 0".into());
         }
-        if !self.device.is_cpu() && !self.precision.is_fp32() {
-            return fail(
-                "precision",
-                format!(
-                    "bf16 is a CPU kernel path; on device {} use fp32",
-                    self.device
-                ),
-            );
+        if let Some(problem) = self.device.precision_problem(self.precision) {
+            return fail("precision", problem);
         }
         if self.metaworld_noise.is_empty()
             || self

@@ -17,7 +17,7 @@ use crate::mlp::MlpConfig;
 use crate::model::{EnsembleRewardModel, PreferenceLearner};
 use crate::neural::{MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
 use crate::test_support::{labels_with, planted_with};
-use crate::tests_neural::split;
+use crate::tests_neural::{assert_every_parameter_gets_a_gradient, split};
 
 fn gpu() -> Option<Device> {
     match Device::new_cuda(0) {
@@ -95,22 +95,7 @@ where
     for (x, y) in a.iter().flatten().zip(b.iter().flatten()) {
         assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{x} vs {y}");
     }
-    let out = gpu.forward_train(&batch).unwrap();
-    let grads = out
-        .scores
-        .sqr()
-        .unwrap()
-        .sum_all()
-        .unwrap()
-        .backward()
-        .unwrap();
-    for (name, v) in gpu.params().named() {
-        let g = grads
-            .get(v.as_tensor())
-            .unwrap_or_else(|| panic!("{name}: no gradient on the GPU"));
-        let norm: f32 = g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap();
-        assert!(norm > 0.0, "{name}: zero gradient on the GPU");
-    }
+    assert_every_parameter_gets_a_gradient(&mut gpu, &batch, "on the GPU");
 
     // The same fit on both: the same held-out loss and accuracy within the tolerance.
     let mut cpu = NeuralRewardModel::<N>::new(cpu.config().clone(), 4, 1).unwrap();

@@ -18,6 +18,31 @@ fn all_steps(ds: &OfflineDataset) -> SegmentBatch {
     SegmentBatch::gather(ds, &items).unwrap()
 }
 
+/// Backpropagates `Σ scores²` of `model` on `batch` and asserts that every parameter got a
+/// nonzero gradient (`context` names the case in the message).
+pub(crate) fn assert_every_parameter_gets_a_gradient<N: crate::MemberNet>(
+    model: &mut crate::NeuralRewardModel<N>,
+    batch: &SegmentBatch,
+    context: &str,
+) {
+    let out = model.forward_train(batch).unwrap();
+    let grads = out
+        .scores
+        .sqr()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    for (name, v) in model.params().named() {
+        let g = grads
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("{name} has no gradient ({context})"));
+        let norm: f32 = g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap();
+        assert!(norm > 0.0, "{name} has a zero gradient ({context})");
+    }
+}
+
 pub(crate) fn split(set: &PreferenceSet, n_train: usize) -> (PreferenceSet, PreferenceSet) {
     let (mut a, mut b) = (PreferenceSet::new(), PreferenceSet::new());
     for (i, r) in set.records().iter().enumerate() {
@@ -179,24 +204,11 @@ fn every_parameter_gets_a_gradient() {
         .iter()
         .flat_map(|r| [r.first.clone(), r.second.clone()])
         .collect();
-    let out = model
-        .forward_train(&SegmentBatch::gather(&ds, &items).unwrap())
-        .unwrap();
-    let loss = out.scores.sqr().unwrap().sum_all().unwrap();
-    let grads = loss.backward().unwrap();
-    for (name, v) in model.params().named() {
-        let g = grads
-            .get(v.as_tensor())
-            .unwrap_or_else(|| panic!("{name} has no gradient"));
-        let norm = g
-            .sqr()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        assert!(norm > 0.0, "{name} has a zero gradient");
-    }
+    assert_every_parameter_gets_a_gradient(
+        &mut model,
+        &SegmentBatch::gather(&ds, &items).unwrap(),
+        "MLP",
+    );
 }
 
 #[test]
@@ -407,33 +419,11 @@ fn transformer_parameters_all_get_gradients_and_members_batch_exactly() {
             .iter()
             .flat_map(|r| [r.first.clone(), r.second.clone()])
             .collect();
-        let out = model
-            .forward_train(&SegmentBatch::gather(&ds, &items).unwrap())
-            .unwrap();
-        let grads = out
-            .scores
-            .sqr()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        for (name, v) in model.params().named() {
-            let g = grads
-                .get(v.as_tensor())
-                .unwrap_or_else(|| panic!("{name} has no gradient"));
-            let norm = g
-                .sqr()
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            assert!(
-                norm > 0.0,
-                "{name} has a zero gradient (weighted_sum = {weighted_sum})"
-            );
-        }
+        assert_every_parameter_gets_a_gradient(
+            &mut model,
+            &SegmentBatch::gather(&ds, &items).unwrap(),
+            &format!("weighted_sum = {weighted_sum}"),
+        );
         // Member 1 alone gives the same outputs as member 1 of the batched pair.
         let batch = all_steps(&ds);
         let together = model.member_segment_scores(&batch).unwrap();

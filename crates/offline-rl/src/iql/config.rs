@@ -187,14 +187,8 @@ impl IqlConfig {
         if self.steps == 0 {
             return fail("steps", "must be at least 1, found 0".into());
         }
-        if !self.device.is_cpu() && !self.precision.is_fp32() {
-            return fail(
-                "precision",
-                format!(
-                    "bf16 is a CPU kernel path; on device {} use fp32",
-                    self.device
-                ),
-            );
+        if let Some(problem) = self.device.precision_problem(self.precision) {
+            return fail("precision", problem);
         }
         Ok(())
     }

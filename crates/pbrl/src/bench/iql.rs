@@ -121,10 +121,7 @@ pub fn iql(
     agents: usize,
     device: Option<nn_kernels::ComputeDevice>,
 ) -> anyhow::Result<String> {
-    let other = match device {
-        Some(d) if !d.is_cpu() => Some((d, d.candle().map_err(anyhow::Error::msg)?)),
-        _ => None,
-    };
+    let other = other_device(device)?;
     // The composed row is "one thread" as the others: candle's elementwise pool too.
     let elementwise = candle_elementwise_threads();
     let ds = synthetic_dataset(20, 7)?;

@@ -60,6 +60,16 @@ fn seconds_per_step<N: MemberNet>(
     Ok((t.elapsed().as_secs_f64() - one).max(0.0) / steps as f64)
 }
 
+/// The GPU a bench also times, when `device` names one: its name and candle device.
+fn other_device(
+    device: Option<nn_kernels::ComputeDevice>,
+) -> anyhow::Result<Option<(nn_kernels::ComputeDevice, candle_core::Device)>> {
+    match device {
+        Some(d) if !d.is_cpu() => Ok(Some((d, d.candle().map_err(anyhow::Error::msg)?))),
+        _ => Ok(None),
+    }
+}
+
 /// The median of `v` (the upper one for an even count); `v` is sorted in place.
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);

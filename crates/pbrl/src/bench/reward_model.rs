@@ -212,10 +212,7 @@ pub fn reward_model(
     compile: bool,
     device: Option<nn_kernels::ComputeDevice>,
 ) -> anyhow::Result<String> {
-    let other = match device {
-        Some(d) if !d.is_cpu() => Some((d, d.candle().map_err(anyhow::Error::msg)?)),
-        _ => None,
-    };
+    let other = other_device(device)?;
     let cpu = candle_core::Device::Cpu;
     let elementwise = candle_elementwise_threads();
     let ds = synthetic_dataset(40, 1)?;
