@@ -12,7 +12,8 @@
 # the real driver is loaded by its soname. CUDA 13.0 is the oldest release whose nvcc ships on
 # PyPI (the -cu12 wheels carry ptxas only); it needs a driver >= 580 on the GPU machine.
 # CUDA_COMPUTE_CAP (default 90: H100/H200) picks the PTX target, as no GPU is asked here.
-set -euo pipefail
+# Sourced: no `set -e` here (it would stay on in the caller's shell); the install runs in a
+# subshell that stops at its first error.
 
 ROOT="${PBRL_CUDA_HOME:-$HOME/.cache/pbrl/cuda}"
 VENV="$ROOT/venv"
@@ -27,7 +28,8 @@ PKGS=(
   nvidia-curand==10.4.0.35
 )
 
-if [ ! -x "$ROOT/bin/nvcc" ]; then
+install_cuda() (
+  set -euo pipefail
   mkdir -p "$ROOT"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q "${PKGS[@]}"
@@ -45,9 +47,15 @@ if [ ! -x "$ROOT/bin/nvcc" ]; then
   done
   for f in "$CU"/lib/*.a; do ln -sf "$f" "$ROOT/lib64/"; done
   # The link stub of the driver: every cu* entry point cudarc's driver bindings declare.
-  REG="$(ls -d "${CARGO_HOME:-$HOME/.cargo}"/registry/src/*/cudarc-0.19.* 2>/dev/null | head -1)"
+  find_cudarc() { ls -d "${CARGO_HOME:-$HOME/.cargo}"/registry/src/*/cudarc-0.19.* 2>/dev/null | head -1; }
+  REG="$(find_cudarc)"
   if [ -z "$REG" ]; then
-    echo "cuda-env: run \`cargo fetch --features cuda\` first (cudarc's sources name the driver API)" >&2
+    # The lock file holds the cuda feature's crates: fetching them gives cudarc's sources.
+    cargo fetch --manifest-path "$(dirname "${BASH_SOURCE[0]}")/../Cargo.toml"
+    REG="$(find_cudarc)"
+  fi
+  if [ -z "$REG" ]; then
+    echo "cuda-env: cudarc's sources (which name the driver API) are not in the cargo registry" >&2
     exit 1
   fi
   grep -rhoE '\bfn cu[A-Za-z0-9_]+' "$REG/src/driver/sys" | sed 's/fn //' | sort -u \
@@ -55,6 +63,10 @@ if [ ! -x "$ROOT/bin/nvcc" ]; then
   cc -shared -fPIC -Wl,-soname,libcuda.so.1 -o "$ROOT/lib64/stubs-libcuda.so" "$ROOT/libcuda-stub.c"
   mkdir -p "$ROOT/lib64/stubs"
   mv "$ROOT/lib64/stubs-libcuda.so" "$ROOT/lib64/stubs/libcuda.so"
+)
+
+if [ ! -x "$ROOT/bin/nvcc" ]; then
+  install_cuda || { echo "cuda-env: setting up $ROOT failed" >&2; return 1 2>/dev/null || exit 1; }
 fi
 
 export CUDA_HOME="$ROOT" CUDA_PATH="$ROOT" CUDA_ROOT="$ROOT"
