@@ -229,10 +229,12 @@ pub fn iql(
         1.0 / c1,
     )?;
     if let Some((d, _)) = &other {
-        row(
-            &mut r,
-            &format!("K = 1, candle's composed ops on {d}"),
-            1.0 / median(&mut d1s),
+        // The CPU's sgemm is no yardstick for a GPU: its FLOP rate only.
+        let ups = 1.0 / median(&mut d1s);
+        writeln!(
+            r,
+            "| K = 1, candle's composed ops on {d} | {ups:.1} | {:.1} | – |",
+            ups * flops / 1e9
         )?;
     }
     writeln!(r)?;
@@ -241,6 +243,13 @@ pub fn iql(
         "fused kernels vs candle's composed ops, both on the CPU, K = 1: {:.2}x",
         c1 / t1
     )?;
+    if let Some((d, _)) = &other {
+        writeln!(
+            r,
+            "{d} (composed) vs the fused CPU kernels, K = 1: {:.2}x",
+            t1 / median(&mut d1s)
+        )?;
+    }
     writeln!(
         r,
         "bf16 kernel path: {path} (PBRL_KERNELS caps it; fp32 means bf16 requests run in fp32); bf16 vs fp32, K = 1: {:.2}x, K = {agents} batched: {:.2}x",
