@@ -8,7 +8,11 @@ Polyak 5e-3. Prints one JSON object: {"eager_updates_per_s": .., "compiled_updat
 step under `torch.autocast("cpu", dtype=torch.bfloat16)` (bf16 matrix products, fp32 weights,
 fp32 optimiser), PyTorch's mixed-precision recipe on CPUs with AMX.
 
-Usage: python iql_step.py [--steps 300] [--threads 1] [--no-compile] [--no-bf16]
+With `--device cuda[:N]` the same step runs on that GPU (autocast on the GPU for bf16; the
+clock stops after a device synchronisation), the reference `pbrl bench iql --device cuda`
+prints beside ours.
+
+Usage: python iql_step.py [--steps 300] [--threads 1] [--no-compile] [--no-bf16] [--device cpu]
 """
 import argparse
 import json
@@ -37,7 +41,7 @@ class Iql(nn.Module):
         self.log_std = nn.Parameter(torch.zeros(ACT))
 
 
-def make_step(m, opt_q, opt_v, opt_a, bf16=False):
+def make_step(m, opt_q, opt_v, opt_a, bf16=False, device_type="cpu"):
     def losses(o, a, r, o2, nd):
         sa = torch.cat([o, a], -1)
         with torch.no_grad():
@@ -60,7 +64,7 @@ def make_step(m, opt_q, opt_v, opt_a, bf16=False):
         for opt in (opt_q, opt_v, opt_a):
             opt.zero_grad(set_to_none=True)
         # bf16: the forward under autocast; backward follows the forward's dtypes.
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
             loss = losses(o, a, r, o2, nd)
         loss.backward()
         for opt in (opt_q, opt_v, opt_a):
@@ -73,26 +77,34 @@ def make_step(m, opt_q, opt_v, opt_a, bf16=False):
     return losses, step
 
 
-def rate(compiled, steps, bf16=False):
+def rate(compiled, steps, bf16=False, device="cpu"):
     torch.manual_seed(0)
-    m = Iql()
+    m = Iql().to(device)
     opt_q = torch.optim.Adam(list(m.q1.parameters()) + list(m.q2.parameters()), lr=3e-4)
     opt_v = torch.optim.Adam(m.v.parameters(), lr=3e-4)
     opt_a = torch.optim.Adam(list(m.actor.parameters()) + [m.log_std], lr=3e-4)
-    losses, step = make_step(m, opt_q, opt_v, opt_a, bf16)
+    device_type = torch.device(device).type
+    losses, step = make_step(m, opt_q, opt_v, opt_a, bf16, device_type)
     if compiled:
         step = torch.compile(step)
     data = [torch.randn(N, OBS), torch.rand(N, ACT) * 2 - 1, torch.randn(N), torch.randn(N, OBS), torch.ones(N)]
+    data = [x.to(device) for x in data]
 
     def batch():
-        idx = torch.randint(0, N, (BATCH,))
+        idx = torch.randint(0, N, (BATCH,), device=device)
         return [x[idx] for x in data]
+
+    def sync():
+        if device_type == "cuda":
+            torch.cuda.synchronize()
 
     for _ in range(max(10, steps // 10)):
         step(*batch())
+    sync()
     t = time.perf_counter()
     for _ in range(steps):
         step(*batch())
+    sync()
     return steps / (time.perf_counter() - t)
 
 
@@ -102,21 +114,24 @@ def main():
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-compile", action="store_true")
     p.add_argument("--no-bf16", action="store_true")
+    p.add_argument("--device", default="cpu")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    out = {"torch": torch.__version__, "threads": args.threads, "eager_updates_per_s": rate(False, args.steps)}
+    d = args.device
+    out = {"torch": torch.__version__, "threads": args.threads, "device": d}
+    out["eager_updates_per_s"] = rate(False, args.steps, device=d)
     out["compiled_updates_per_s"] = None
     if not args.no_compile:
         try:
-            out["compiled_updates_per_s"] = rate(True, args.steps)
+            out["compiled_updates_per_s"] = rate(True, args.steps, device=d)
         except Exception as e:  # compile needs a C++ toolchain; report, do not fail
             out["compile_error"] = str(e).splitlines()[0][:200]
     if not args.no_bf16:
-        out["bf16_eager_updates_per_s"] = rate(False, args.steps, bf16=True)
+        out["bf16_eager_updates_per_s"] = rate(False, args.steps, bf16=True, device=d)
         out["bf16_compiled_updates_per_s"] = None
         if not args.no_compile:
             try:
-                out["bf16_compiled_updates_per_s"] = rate(True, args.steps, bf16=True)
+                out["bf16_compiled_updates_per_s"] = rate(True, args.steps, bf16=True, device=d)
             except Exception as e:
                 out["bf16_compile_error"] = str(e).splitlines()[0][:200]
     print(json.dumps(out))

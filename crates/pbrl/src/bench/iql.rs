@@ -94,12 +94,15 @@ pub(super) struct TorchIql {
     bf16_compiled: Option<f64>,
 }
 
-pub(super) fn pytorch_iql_reference(steps: usize) -> Option<TorchIql> {
+/// The reference on `device` (`cpu`, one thread, or a GPU such as `cuda:0`).
+pub(super) fn pytorch_iql_reference(steps: usize, device: &str) -> Option<TorchIql> {
     let args = [
         "--steps".to_string(),
         steps.to_string(),
         "--threads".into(),
         "1".into(),
+        "--device".into(),
+        device.into(),
     ];
     let v = pytorch_reference("iql_step.py", &args)?;
     Some(TorchIql {
@@ -267,7 +270,7 @@ pub fn iql(
         "two cores (one agent each) vs one: {:.2}x",
         two_core * t1
     )?;
-    match pytorch_iql_reference(steps) {
+    match pytorch_iql_reference(steps, "cpu") {
         Some(torch) => {
             writeln!(r, "PyTorch reference (same invocation, 1 thread), ours fp32 / ours bf16 against each:")?;
             let line = |r: &mut String, name: &str, ups: Option<f64>| -> std::fmt::Result {
@@ -290,6 +293,32 @@ pub fn iql(
             r,
             "PyTorch reference: not run (`torch` not importable by `python3`; see benches/reference/README.md)"
         )?,
+    }
+    if let Some((d, _)) = &other {
+        let ours = 1.0 / median(&mut d1s);
+        match pytorch_iql_reference(steps, &d.to_string()) {
+            Some(torch) => {
+                writeln!(r, "PyTorch on {d} (same invocation), ours composed on {d} against each:")?;
+                let line = |r: &mut String, name: &str, ups: Option<f64>| -> std::fmt::Result {
+                    match ups {
+                        Some(u) => writeln!(
+                            r,
+                            "- {name}: {u:.1} updates/s -> ours {:.2}x",
+                            ours / u
+                        ),
+                        None => writeln!(r, "- {name}: not run (see the script's error field)"),
+                    }
+                };
+                line(&mut r, "eager", Some(torch.eager))?;
+                line(&mut r, "torch.compile", torch.compiled)?;
+                line(&mut r, "bf16 autocast", torch.bf16_eager)?;
+                line(&mut r, "bf16 autocast + torch.compile", torch.bf16_compiled)?;
+            }
+            None => writeln!(
+                r,
+                "PyTorch on {d}: not run (`torch` with CUDA not importable by `python3` or PBRL_PYTHON)"
+            )?,
+        }
     }
     Ok(r)
 }
