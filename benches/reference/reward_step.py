@@ -15,7 +15,8 @@ builds them at the Meta-World sizes (observation 39, action 4):
 Prints one JSON object: {"model", "pairs", "length", "threads", "eager_s_per_step",
 "compiled_s_per_step", "bf16_eager_s_per_step", "bf16_compiled_s_per_step"} (compiled is
 null unless --compile and it works; the bf16 figures, with --bf16, run the forward under
-`torch.autocast("cpu", dtype=torch.bfloat16)`).
+`torch.autocast("cpu", dtype=torch.bfloat16)`). With `--device cuda[:N]` the same on that GPU
+(the clock stops after a device synchronisation).
 
 Usage: python reward_step.py --model pt --pairs 64 --length 50 [--steps 5] [--threads 1] [--compile] [--bf16]
 """
@@ -82,7 +83,7 @@ class PreferenceTransformer(nn.Module):
         s, a = self.embed_state(obs) + time, self.embed_action(act) + time
         x = torch.stack([a, s], 2).reshape(b, 2 * n, self.e)
         x = F.dropout(self.ln_in(x), self.p, self.training)
-        causal = torch.ones(2 * n, 2 * n, dtype=torch.bool).tril()
+        causal = torch.ones(2 * n, 2 * n, dtype=torch.bool, device=obs.device).tril()
         x = self.ln_out(self.block(x, causal))
         hidden = x.view(b, n, 2, self.e)[:, :, 1]
         q, k, r = self.pref(hidden).split([self.d, self.d, 1], -1)
@@ -101,19 +102,25 @@ def make(model):
     raise SystemExit(f"unknown model {model!r}: expected mlp, pt or pt-cpu")
 
 
-def seconds_per_step(model, pairs, length, steps, compiled, bf16=False):
+def seconds_per_step(model, pairs, length, steps, compiled, bf16=False, device="cpu"):
     torch.manual_seed(0)
-    net = make(model).train()
+    net = make(model).train().to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
     n = 2 * pairs
     obs, act = torch.randn(n, length, OBS), torch.rand(n, length, ACT) * 2 - 1
     t = torch.arange(length).repeat(n, 1)
     w = torch.ones(n, length)
     labels = torch.randint(0, 2, (pairs,))
+    obs, act, t, w, labels = (x.to(device) for x in (obs, act, t, w, labels))
+    device_type = torch.device(device).type
+
+    def sync():
+        if device_type == "cuda":
+            torch.cuda.synchronize()
 
     def step():
         opt.zero_grad(set_to_none=True)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
             scores = net(obs, act, t, w).view(2, pairs).t()
             loss = F.cross_entropy(scores.float(), labels)
         loss.backward()
@@ -123,9 +130,11 @@ def seconds_per_step(model, pairs, length, steps, compiled, bf16=False):
         step = torch.compile(step)
     for _ in range(2):
         step()
+    sync()
     start = time.perf_counter()
     for _ in range(steps):
         step()
+    sync()
     return (time.perf_counter() - start) / steps
 
 
@@ -138,7 +147,9 @@ def main():
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compile", action="store_true")
     p.add_argument("--bf16", action="store_true")
+    p.add_argument("--device", default="cpu")
     args = p.parse_args()
+    d = args.device
     torch.set_num_threads(args.threads)
     out = {
         "torch": torch.__version__,
@@ -146,25 +157,28 @@ def main():
         "pairs": args.pairs,
         "length": args.length,
         "threads": args.threads,
-        "eager_s_per_step": seconds_per_step(args.model, args.pairs, args.length, args.steps, False),
+        "device": d,
+        "eager_s_per_step": seconds_per_step(
+            args.model, args.pairs, args.length, args.steps, False, device=d
+        ),
         "compiled_s_per_step": None,
     }
     if args.compile:
         try:
             out["compiled_s_per_step"] = seconds_per_step(
-                args.model, args.pairs, args.length, args.steps, True
+                args.model, args.pairs, args.length, args.steps, True, device=d
             )
         except Exception as e:  # compile needs a C++ toolchain; report, do not fail
             out["compile_error"] = str(e).splitlines()[0][:200]
     if args.bf16:
         out["bf16_eager_s_per_step"] = seconds_per_step(
-            args.model, args.pairs, args.length, args.steps, False, bf16=True
+            args.model, args.pairs, args.length, args.steps, False, bf16=True, device=d
         )
         out["bf16_compiled_s_per_step"] = None
         if args.compile:
             try:
                 out["bf16_compiled_s_per_step"] = seconds_per_step(
-                    args.model, args.pairs, args.length, args.steps, True, bf16=True
+                    args.model, args.pairs, args.length, args.steps, True, bf16=True, device=d
                 )
             except Exception as e:
                 out["bf16_compile_error"] = str(e).splitlines()[0][:200]

@@ -172,8 +172,11 @@ pub(super) fn pytorch_reward_reference(
     length: usize,
     steps: usize,
     compile: bool,
+    device: &str,
 ) -> Option<TorchStep> {
     let mut args: Vec<String> = [
+        "--device",
+        device,
         "--model",
         model,
         "--pairs",
@@ -235,19 +238,15 @@ pub fn reward_model(
     );
     let _ = writeln!(
         out,
-        "| model | pairs × length | ours, 1 thread (s/step) | ours bf16, 1 thread | bf16 / fp32 speed-up | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled | PyTorch bf16 | PyTorch bf16 + compile | PyTorch eager / ours, 1 thread (range over rounds) | best PyTorch / ours bf16 |{}",
-        other.as_ref().map_or(String::new(), |(d, _)| format!(" ours on {d} (s/step) | ours 1 thread / {d} |"))
+        "| model | pairs × length | ours, 1 thread (s/step) | ours bf16, 1 thread | bf16 / fp32 speed-up | ours, {threads} threads | PyTorch eager, 1 thread | PyTorch compiled | PyTorch bf16 | PyTorch bf16 + compile | PyTorch eager / ours, 1 thread (range over rounds) | best PyTorch / ours bf16 |"
     );
-    let _ = writeln!(
-        out,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|{}",
-        if other.is_some() { "---|---|" } else { "" }
-    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let families: Vec<&Family> = FAMILIES
         .iter()
         .filter(|f| only.is_none_or(|o| f.name.to_lowercase().contains(&o.to_lowercase())))
         .collect();
     let mut torch_missing = false;
+    let mut gpu_rows = Vec::new();
     for f in &families {
         for (pairs, length) in [(10, 50), (64, 50), (10, 100), (64, 100)] {
             let labels = synthetic_labels(&ds, pairs, length, 2)?;
@@ -256,7 +255,7 @@ pub fn reward_model(
             let (mut ones, mut alls, mut eagers, mut compileds, mut ratios) =
                 (vec![], vec![], vec![], vec![], vec![]);
             let (mut bf16s, mut t_bf16s, mut t_bf16cs) = (vec![], vec![], vec![]);
-            let mut gpus = vec![];
+            let (mut gpus, mut t_gpus, mut t_gpu_bf16s) = (vec![], vec![], vec![]);
             let fp32 = Precision::Fp32;
             for _ in 0..rounds {
                 let one = on_threads(1, || (f.run)(1, &ds, &labels, steps, fp32, &cpu))??;
@@ -265,10 +264,19 @@ pub fn reward_model(
                     (f.run)(1, &ds, &labels, steps, Precision::Bf16, &cpu)
                 })??);
                 alls.push((f.run)(1, &ds, &labels, steps, fp32, &cpu)?);
-                if let Some((_, d)) = &other {
+                if let Some((name, d)) = &other {
                     gpus.push((f.run)(1, &ds, &labels, steps, fp32, d)?);
+                    let device = name.to_string();
+                    if let Some(t) =
+                        pytorch_reward_reference(f.torch, pairs, length, steps, false, &device)
+                    {
+                        t_gpus.push(t.eager);
+                        t_gpu_bf16s.extend(t.bf16_eager);
+                    }
                 }
-                if let Some(t) = pytorch_reward_reference(f.torch, pairs, length, steps, compile) {
+                if let Some(t) =
+                    pytorch_reward_reference(f.torch, pairs, length, steps, compile, "cpu")
+                {
                     eagers.push(t.eager);
                     ratios.push(t.eager / one);
                     compileds.extend(t.compiled);
@@ -309,15 +317,26 @@ pub fn reward_model(
                     ratios[ratios.len() - 1]
                 )
             };
-            let gpu = if gpus.is_empty() {
-                String::new()
-            } else {
+            if other.is_some() {
                 let g = median(&mut gpus);
-                format!(" {g:.4} | {:.2}× |", one / g)
-            };
+                let t = |v: &mut Vec<f64>| {
+                    if v.is_empty() {
+                        ("not run".to_string(), "—".to_string())
+                    } else {
+                        let m = median(v);
+                        (format!("{m:.4}"), format!("{:.2}×", m / g))
+                    }
+                };
+                let ((te, re), (tb, rb)) = (t(&mut t_gpus), t(&mut t_gpu_bf16s));
+                gpu_rows.push(format!(
+                    "| {} | {pairs} × {length} | {g:.4} | {:.2}× | {te} | {re} | {tb} | {rb} |",
+                    f.name,
+                    one / g
+                ));
+            }
             let _ = writeln!(
                 out,
-                "| {} | {pairs} × {length} | {one:.4} | {bf16:.4} | {:.2}× | {all:.4} | {eager} | {compiled} | {t_bf16} | {t_bf16c} | {ratio} | {vs_best} |{gpu}",
+                "| {} | {pairs} × {length} | {one:.4} | {bf16:.4} | {:.2}× | {all:.4} | {eager} | {compiled} | {t_bf16} | {t_bf16c} | {ratio} | {vs_best} |",
                 f.name,
                 one / bf16,
             );
@@ -332,6 +351,19 @@ pub fn reward_model(
             out,
             "\nPyTorch reference: not run (`torch` not importable by `python3` or PBRL_PYTHON; see benches/reference/README.md)"
         );
+    }
+    if let Some((d, _)) = &other {
+        let _ = writeln!(
+            out,
+            "\n## On {d}\n\nours: candle's composed ops on {d}, fp32; PyTorch: the same script on \
+             {d} (eager, and eager under bf16 autocast), in the same rounds.\n\n\
+             | model | pairs × length | ours on {d} (s/step) | ours CPU 1 thread / {d} | \
+             PyTorch eager on {d} | PyTorch / ours | PyTorch bf16 on {d} | PyTorch bf16 / ours |\n\
+             |---|---|---|---|---|---|---|---|"
+        );
+        for row in &gpu_rows {
+            let _ = writeln!(out, "{row}");
+        }
     }
     let _ = writeln!(
         out,
