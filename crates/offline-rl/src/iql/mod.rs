@@ -11,6 +11,10 @@
 //! All three losses are computed from the networks as they were at the start of the step
 //! (as CORL's PyTorch IQL does), so each step is one simultaneous gradient step.
 //! Timeouts are not terminals: only `terminals` zero the bootstrap.
+//!
+//! The step runs on this crate's fused CPU kernels, or — with `config.device` a GPU, or
+//! [`Iql::use_candle_device`] — on candle's own ops, composed, on that device (`device.rs`):
+//! the same losses on the same minibatches, differing only by rounding (bounds in the tests).
 
 mod agent;
 mod checkpoint;
