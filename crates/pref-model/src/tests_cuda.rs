@@ -15,9 +15,9 @@ use datasets::{OfflineDataset, WeightedSegment};
 
 use crate::mlp::MlpConfig;
 use crate::model::{EnsembleRewardModel, PreferenceLearner};
-use crate::neural::{MemberNet, NeuralConfig, NeuralRewardModel, TrainConfig};
+use crate::neural::{MemberNet, NeuralConfig, NeuralRewardModel};
 use crate::test_support::{labels_with, planted_with};
-use crate::tests_neural::{assert_every_parameter_gets_a_gradient, split};
+use crate::tests_neural::{self, assert_every_parameter_gets_a_gradient, split};
 
 fn gpu() -> Option<Device> {
     match Device::new_cuda(0) {
@@ -33,42 +33,17 @@ fn reward(s: &[f32]) -> f64 {
     f64::from(s[0].sin() + 0.5 * s[1] * s[1] - s[2])
 }
 
+/// The test suite's MLP and PT configurations, two members each, PT without dropout: the two
+/// paths draw their dropout masks from different generators.
 fn configs(
     steps: usize,
 ) -> (
     NeuralConfig<MlpConfig>,
     NeuralConfig<crate::TransformerConfig>,
 ) {
-    let train = TrainConfig {
-        steps,
-        lr: 1e-3,
-        batch_pairs: 64,
-        ..TrainConfig::default()
-    };
-    let mlp = NeuralConfig {
-        net: MlpConfig::default(),
-        members: 2,
-        seed: 3,
-        aggregate: Default::default(),
-        train: train.clone(),
-    };
-    let pt = NeuralConfig {
-        net: crate::TransformerConfig {
-            embed_dim: 32,
-            heads: 2,
-            ff_dim: 64,
-            pref_attn_dim: 32,
-            max_episode_steps: 20,
-            // Dropout masks come from different generators on the two paths.
-            dropout: 0.0,
-            ..crate::TransformerConfig::paper()
-        },
-        members: 2,
-        seed: 4,
-        aggregate: Default::default(),
-        train,
-    };
-    (mlp, pt)
+    let mut pt = tests_neural::pt(2, steps, 4);
+    pt.net.dropout = 0.0;
+    (tests_neural::mlp(2, steps, 3), pt)
 }
 
 fn check<N: MemberNet>(cfg: NeuralConfig<N::Config>, ds: &OfflineDataset, device: &Device)

@@ -55,7 +55,7 @@ pub(crate) fn split(set: &PreferenceSet, n_train: usize) -> (PreferenceSet, Pref
     (a, b)
 }
 
-fn mlp(members: usize, steps: usize, seed: u64) -> NeuralConfig<MlpConfig> {
+pub(crate) fn mlp(members: usize, steps: usize, seed: u64) -> NeuralConfig<MlpConfig> {
     NeuralConfig {
         net: MlpConfig {
             hidden: vec![64, 64],
@@ -340,7 +340,11 @@ fn reinitialize_restores_the_initial_weights_and_the_step_budget_is_settable() {
     assert!(!lin.set_training_steps(5) && !lin.reinitialize().unwrap());
 }
 
-fn pt(members: usize, steps: usize, seed: u64) -> NeuralConfig<crate::TransformerConfig> {
+pub(crate) fn pt(
+    members: usize,
+    steps: usize,
+    seed: u64,
+) -> NeuralConfig<crate::TransformerConfig> {
     NeuralConfig {
         net: crate::TransformerConfig {
             embed_dim: 32,

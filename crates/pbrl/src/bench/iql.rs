@@ -94,6 +94,35 @@ pub(super) struct TorchIql {
     bf16_compiled: Option<f64>,
 }
 
+impl TorchIql {
+    /// One line per PyTorch configuration: its updates/s and each of `ours` (name,
+    /// updates/s) as a multiple of it.
+    fn write_against(&self, r: &mut String, ours: &[(&str, f64)]) -> std::fmt::Result {
+        for (name, ups) in [
+            ("eager", Some(self.eager)),
+            ("torch.compile", self.compiled),
+            ("bf16 autocast", self.bf16_eager),
+            ("bf16 autocast + torch.compile", self.bf16_compiled),
+        ] {
+            match ups {
+                Some(u) => {
+                    let ratios: Vec<String> = ours
+                        .iter()
+                        .map(|(n, o)| format!("{n} {:.2}x", o / u))
+                        .collect();
+                    writeln!(
+                        r,
+                        "- {name}: {u:.1} updates/s -> ours {}",
+                        ratios.join(", ")
+                    )?;
+                }
+                None => writeln!(r, "- {name}: not run (see the script's error field)")?,
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The reference on `device` (`cpu`, one thread, or a GPU such as `cuda:0`).
 pub(super) fn pytorch_iql_reference(steps: usize, device: &str) -> Option<TorchIql> {
     let args = [
@@ -273,21 +302,7 @@ pub fn iql(
     match pytorch_iql_reference(steps, "cpu") {
         Some(torch) => {
             writeln!(r, "PyTorch reference (same invocation, 1 thread), ours fp32 / ours bf16 against each:")?;
-            let line = |r: &mut String, name: &str, ups: Option<f64>| -> std::fmt::Result {
-                match ups {
-                    Some(u) => writeln!(
-                        r,
-                        "- {name}: {u:.1} updates/s -> ours fp32 {:.2}x, bf16 {:.2}x",
-                        1.0 / t1 / u,
-                        1.0 / b1 / u
-                    ),
-                    None => writeln!(r, "- {name}: not run (see the script's error field)"),
-                }
-            };
-            line(&mut r, "eager", Some(torch.eager))?;
-            line(&mut r, "torch.compile", torch.compiled)?;
-            line(&mut r, "bf16 autocast", torch.bf16_eager)?;
-            line(&mut r, "bf16 autocast + torch.compile", torch.bf16_compiled)?;
+            torch.write_against(&mut r, &[("fp32", 1.0 / t1), ("bf16", 1.0 / b1)])?;
         }
         None => writeln!(
             r,
@@ -299,20 +314,7 @@ pub fn iql(
         match pytorch_iql_reference(steps, &d.to_string()) {
             Some(torch) => {
                 writeln!(r, "PyTorch on {d} (same invocation), ours composed on {d} against each:")?;
-                let line = |r: &mut String, name: &str, ups: Option<f64>| -> std::fmt::Result {
-                    match ups {
-                        Some(u) => writeln!(
-                            r,
-                            "- {name}: {u:.1} updates/s -> ours {:.2}x",
-                            ours / u
-                        ),
-                        None => writeln!(r, "- {name}: not run (see the script's error field)"),
-                    }
-                };
-                line(&mut r, "eager", Some(torch.eager))?;
-                line(&mut r, "torch.compile", torch.compiled)?;
-                line(&mut r, "bf16 autocast", torch.bf16_eager)?;
-                line(&mut r, "bf16 autocast + torch.compile", torch.bf16_compiled)?;
+                torch.write_against(&mut r, &[("composed", ours)])?;
             }
             None => writeln!(
                 r,
