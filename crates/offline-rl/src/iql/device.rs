@@ -341,15 +341,15 @@ impl DeviceAgent {
 /// (built when first needed, so a resumed run starts from the loaded host agents).
 pub(super) struct DeviceRun {
     pub(super) device: Device,
-    pub(super) data: Option<DeviceData>,
-    pub(super) agents: Option<Vec<DeviceAgent>>,
+    /// The data and every agent's device copy, uploaded together on the first step.
+    pub(super) uploaded: Option<(DeviceData, Vec<DeviceAgent>)>,
 }
 
 impl std::fmt::Debug for DeviceRun {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("DeviceRun")
             .field("device", &self.device)
-            .field("uploaded", &self.agents.is_some())
+            .field("uploaded", &self.uploaded.is_some())
             .finish()
     }
 }
@@ -363,21 +363,16 @@ impl Iql {
             .device
             .as_mut()
             .expect("run_steps_on_device without a device");
-        if run.data.is_none() {
-            run.data = Some(DeviceData::new(&self.data, &run.device)?);
+        if run.uploaded.is_none() {
+            let agents = self
+                .agents
+                .iter()
+                .map(|a| DeviceAgent::new(a, &run.device))
+                .collect::<Result<_>>()?;
+            run.uploaded = Some((DeviceData::new(&self.data, &run.device)?, agents));
         }
-        if run.agents.is_none() {
-            run.agents = Some(
-                self.agents
-                    .iter()
-                    .map(|a| DeviceAgent::new(a, &run.device))
-                    .collect::<Result<_>>()?,
-            );
-        }
-        let (data, agents) = (
-            run.data.as_ref().expect("uploaded above"),
-            run.agents.as_mut().expect("uploaded above"),
-        );
+        let (data, agents) = run.uploaded.as_mut().expect("uploaded above");
+        let data = &*data;
         let shared = self.data.rewards.len() == 1;
         let rows = self.data.len();
         let b = cfg.batch_size;

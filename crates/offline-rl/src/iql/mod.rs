@@ -124,8 +124,7 @@ impl Iql {
         }
         self.device = Some(device::DeviceRun {
             device,
-            data: None,
-            agents: None,
+            uploaded: None,
         });
         Ok(())
     }
