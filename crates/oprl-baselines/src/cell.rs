@@ -26,6 +26,7 @@ use query_strategy::{
 use crate::antmaze::AntMazeLayout;
 use crate::error::{Error, Result};
 use crate::method::{MethodConfig, QuerySpec, RewardSpec};
+use crate::provenance::Provenance;
 use crate::scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 use crate::seeds::derive;
 use crate::task::Task;
@@ -196,6 +197,9 @@ pub struct CellResult {
     /// numbers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kernels: Option<nn_kernels::KernelPath>,
+    /// The code and CPU that computed the cell (absent in results of earlier versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
 }
 
 impl CellResult {
@@ -637,6 +641,7 @@ pub fn run_cell(spec: &CellSpec, dir: Option<&Path>) -> Result<CellResult> {
         timings,
         kernels: (settings.precision != nn_kernels::Precision::Fp32).then(nn_kernels::kernel_path),
         settings: Some(settings.clone()),
+        provenance: Some(Provenance::current()),
     };
     if let Some(d) = dir {
         write_json(&d.join("result.json"), &result)?;

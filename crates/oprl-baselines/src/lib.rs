@@ -30,6 +30,7 @@ pub mod chain;
 pub mod error;
 pub mod labels;
 pub mod method;
+pub mod provenance;
 pub mod scale;
 pub mod seeds {
     //! Seed derivation (its home is [`datasets::seed`], the lowest crate).
@@ -52,6 +53,7 @@ pub use chain::{
 pub use error::{Error, Result};
 pub use labels::{LabelFormat, LabelSource, RecordedLabels, PT_SEGMENT_LENGTH};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
+pub use provenance::Provenance;
 pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
 pub use stats::{iqm, iqm_with_ci, paper_score, paper_source};
 pub use sweep::{

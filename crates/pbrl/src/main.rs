@@ -37,6 +37,13 @@ mod allocator {
 
 fn main() -> ExitCode {
     allocator::keep_freed_memory();
+    // Results name the commit this binary was built from (build.rs reads it from git).
+    if let Some(commit) = option_env!("PBRL_BUILD_COMMIT") {
+        oprl_baselines::provenance::record_build(
+            commit,
+            option_env!("PBRL_BUILD_DIRTY") == Some("1"),
+        );
+    }
     let cli = Cli::parse();
     let level = match cli.verbose {
         0 => "warn",

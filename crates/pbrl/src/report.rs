@@ -363,6 +363,47 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
     out
 }
 
+/// Which code and CPUs computed the cells, with a count each: `"Computed at 274aa98 (12
+/// cells), not recorded (128 cells); on AMD EPYC 7B13 (12 cells)."` ("not recorded": cells
+/// written before results carried their provenance). `None` when no cell records it.
+pub fn provenance_line(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    /// "key (n cells)" for each distinct key, the most cells first (then by name), the
+    /// unrecorded last.
+    fn phrase(keys: impl Iterator<Item = Option<String>>) -> String {
+        const UNRECORDED: &str = "not recorded";
+        let mut list: Vec<(String, usize)> = Vec::new();
+        for k in keys {
+            *slot(&mut list, k.unwrap_or_else(|| UNRECORDED.into())) += 1;
+        }
+        list.sort_by(|a, b| {
+            let order = |(k, n): &(String, usize)| (k == UNRECORDED, std::cmp::Reverse(*n));
+            order(a).cmp(&order(b)).then_with(|| a.0.cmp(&b.0))
+        });
+        list.iter()
+            .map(|(k, n)| match n {
+                1 => format!("{k} (1 cell)"),
+                n => format!("{k} ({n} cells)"),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+    if results.iter().all(|r| r.provenance.is_none()) {
+        return None;
+    }
+    let code = phrase(
+        results
+            .iter()
+            .map(|r| r.provenance.as_ref().map(|p| p.code_label())),
+    );
+    let cpus = phrase(
+        results
+            .iter()
+            .filter_map(|r| r.provenance.as_ref())
+            .map(|p| p.cpu.clone()),
+    );
+    Some(format!("Computed at {code}; on {cpus}."))
+}
+
 /// The selection diagnostics per method (means over its cells), for results that carry
 /// them: the pool sizes actually built, the chosen items' mean `|Σw|` against the pool's,
 /// the share of decided labels won by the larger `Σw`, ties, reuse and distinct segments.
@@ -727,6 +768,7 @@ mod tests {
             timings: Timings::default(),
             settings: None,
             kernels: None,
+            provenance: None,
         }
     }
 
@@ -822,5 +864,31 @@ mod tests {
         let mut same = vec![cell("pt", None, 0, 1.0, &[]), cell("pt", None, 1, 2.0, &[])];
         split_rows_by_settings(&mut same);
         assert!(same.iter().all(|r| r.spec.method.label() == "pt"));
+    }
+
+    #[test]
+    fn the_provenance_line_counts_cells_per_commit_and_cpu() {
+        let at = |commit: &str, dirty: bool, cpu: Option<&str>| oprl_baselines::Provenance {
+            version: "0.1.0".into(),
+            commit: Some(commit.into()),
+            dirty,
+            cpu: cpu.map(str::to_string),
+        };
+        let mut cells: Vec<CellResult> = (0..5).map(|s| cell("pt", None, s, 1.0, &[])).collect();
+        assert_eq!(provenance_line(&cells), None, "no cell records it");
+        let c1 = "1111111aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa";
+        let c2 = "2222222bbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbb";
+        cells[0].provenance = Some(at(c1, false, Some("AMD EPYC")));
+        cells[1].provenance = Some(at(c2, false, Some("Intel Xeon")));
+        cells[2].provenance = Some(at(c2, false, Some("Intel Xeon")));
+        cells[3].provenance = Some(at(c2, true, None));
+        assert_eq!(
+            provenance_line(&cells).as_deref(),
+            Some(
+                "Computed at 2222222 (2 cells), 1111111 (1 cell), 2222222 + uncommitted changes \
+                 (1 cell), not recorded (1 cell); on Intel Xeon (2 cells), AMD EPYC (1 cell), \
+                 not recorded (1 cell)."
+            )
+        );
     }
 }

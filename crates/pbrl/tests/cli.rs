@@ -308,7 +308,26 @@ fn the_report_refuses_misplaced_and_unreadable_results() {
         out,
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(pbrl(&["report", "--dir", out]).status.success());
+    // The result names the commit the binary was built from (the workspace is a checkout)
+    // and the report says it.
+    let result: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(tmp.path().join("true-reward__maze-umaze__s0/result.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let commit = result["provenance"]["commit"].as_str().unwrap_or_default();
+    assert!(
+        commit.len() == 40 && commit.bytes().all(|b| b.is_ascii_hexdigit()),
+        "{}",
+        result["provenance"]
+    );
+    let o = pbrl(&["report", "--dir", out]);
+    assert!(o.status.success());
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains(&format!("Computed at {}", &commit[..7])),
+        "{table}"
+    );
 
     // A result copied into another cell's folder.
     let wrong = tmp.path().join("pt__maze-umaze__s0");

@@ -50,6 +50,9 @@ pub(super) fn report(
         if let Some(t) = report::queries_table(&results) {
             say!("{t}");
         }
+        if let Some(line) = report::provenance_line(&results) {
+            say!("{line}\n");
+        }
     }
     if let Some(path) = svg {
         let plot = report::results_svg(&results).ok_or_else(|| {

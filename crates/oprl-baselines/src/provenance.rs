@@ -1,0 +1,128 @@
+//! Where a result came from: the code (crate version, the git commit it was built from and
+//! whether the sources differed from that commit) and the CPU it ran on. Recorded in every
+//! cell's `result.json`, so a results page can say which code and machine computed it, and
+//! timings are read against the machine that produced them.
+//!
+//! The commit is the binary's to know: the `pbrl` binary's build script reads it from git
+//! and the binary calls [`record_build`] once at start. A program of its own that depends on
+//! this crate can do the same; without it, results record the version alone.
+
+use std::sync::OnceLock;
+
+use serde::{Deserialize, Serialize};
+
+/// The commit and dirty flag [`record_build`] was given.
+static BUILD: OnceLock<(String, bool)> = OnceLock::new();
+
+/// Records the git commit the running program was built from, and whether its sources
+/// differed from that commit, for every result this process writes. The first call wins;
+/// later ones are ignored (a process has one build).
+pub fn record_build(commit: &str, dirty: bool) {
+    let _ = BUILD.set((commit.to_string(), dirty));
+}
+
+/// The code and machine behind a result.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// pbrl's version (the workspace's, shared by every crate).
+    pub version: String,
+    /// The git commit the binary was built from; absent when it was built outside a git
+    /// checkout (from a source archive).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commit: Option<String>,
+    /// The sources (crates, manifests, lock file) differed from `commit` when it was built:
+    /// the commit alone does not reproduce the result.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub dirty: bool,
+    /// The CPU's model name (Linux's `/proc/cpuinfo`); absent where it cannot be read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<String>,
+}
+
+impl Provenance {
+    /// This build (as [`record_build`] recorded it) on this machine.
+    pub fn current() -> Self {
+        let build = BUILD.get();
+        Self {
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            commit: build.map(|(c, _)| c.clone()),
+            dirty: build.is_some_and(|(_, d)| *d),
+            cpu: cpu_model(),
+        }
+    }
+
+    /// The code, as one short label: `274aa98`, `274aa98 + uncommitted changes`, or
+    /// `version 0.1.0` without a commit.
+    pub fn code_label(&self) -> String {
+        match &self.commit {
+            Some(c) => {
+                let short = &c[..c.len().min(7)];
+                if self.dirty {
+                    format!("{short} + uncommitted changes")
+                } else {
+                    short.to_string()
+                }
+            }
+            None => format!("version {}", self.version),
+        }
+    }
+}
+
+/// The first `model name` of `/proc/cpuinfo`, whitespace collapsed.
+fn cpu_model() -> Option<String> {
+    let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    model_name(&text)
+}
+
+fn model_name(cpuinfo: &str) -> Option<String> {
+    cpuinfo.lines().find_map(|line| {
+        let (key, value) = line.split_once(':')?;
+        (key.trim() == "model name").then(|| value.split_whitespace().collect::<Vec<_>>().join(" "))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_model_name_is_the_first_one_collapsed() {
+        let text = "processor\t: 0\nmodel name\t: AMD EPYC  7B13 64-Core Processor\n\
+                    processor\t: 1\nmodel name\t: something else\n";
+        assert_eq!(
+            model_name(text).as_deref(),
+            Some("AMD EPYC 7B13 64-Core Processor")
+        );
+        assert_eq!(model_name("processor : 0\n"), None);
+    }
+
+    #[test]
+    fn the_recorded_build_is_the_current_one_and_the_first_call_wins() {
+        // The only test of this crate that records a build (the record is per process).
+        let commit = "274aa98c0ffee00000000000000000000000beef";
+        record_build(commit, true);
+        record_build("another", false);
+        let p = Provenance::current();
+        assert_eq!(p.version, env!("CARGO_PKG_VERSION"));
+        assert_eq!(p.commit.as_deref(), Some(commit));
+        assert!(p.dirty);
+    }
+
+    #[test]
+    fn labels_say_what_reproduces_the_result() {
+        let mut p = Provenance {
+            version: "0.1.0".into(),
+            commit: Some("274aa98c0ffee00000000000000000000000beef".into()),
+            dirty: false,
+            cpu: None,
+        };
+        assert_eq!(p.code_label(), "274aa98");
+        p.dirty = true;
+        assert_eq!(p.code_label(), "274aa98 + uncommitted changes");
+        p.commit = None;
+        assert_eq!(p.code_label(), "version 0.1.0");
+        // Clean, commit-less records leave the optional fields out of the file.
+        p.dirty = false;
+        assert_eq!(serde_json::to_string(&p).unwrap(), r#"{"version":"0.1.0"}"#);
+    }
+}
