@@ -17,5 +17,6 @@
 
 pub mod bench;
 pub mod cli;
+pub mod pages;
 pub mod plot;
 pub mod report;

@@ -224,6 +224,43 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
     Ok(out)
 }
 
+/// The finished cells of every directory in `dirs`, a method whose cells ran at different
+/// settings split into a row per setting ([`split_rows_by_settings`]): what `pbrl report`
+/// reports. A directory without a finished cell is an error naming it.
+pub fn load_reported(dirs: &[PathBuf]) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
+    let mut results = Vec::new();
+    for dir in dirs {
+        let found = load_results(dir)?;
+        anyhow::ensure!(
+            !found.is_empty(),
+            "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
+            dir.display()
+        );
+        results.extend(found);
+    }
+    split_rows_by_settings(&mut results);
+    Ok(results)
+}
+
+/// `pbrl report`'s Markdown: the score table, the IQM and reward diagnostics, the selection
+/// diagnostics and the Fig. 4 table where the results have them, and the provenance line,
+/// separated by blank lines.
+pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
+    let mut parts = vec![
+        score_table(results, &scale_label(results)),
+        aggregate_table(results),
+    ];
+    parts.extend(selection_table(results));
+    parts.extend(queries_table(results));
+    parts.extend(provenance_line(results));
+    parts
+        .iter()
+        .map(|p| p.trim_end())
+        .collect::<Vec<_>>()
+        .join("\n\n")
+        + "\n"
+}
+
 /// Methods and tasks of `results` in first-seen order.
 fn rows_and_columns(summary: &[oprl_baselines::ScoreSummary]) -> (Vec<String>, Vec<String>) {
     let mut methods: Vec<String> = Vec::new();

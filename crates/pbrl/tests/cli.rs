@@ -329,6 +329,26 @@ fn the_report_refuses_misplaced_and_unreadable_results() {
         "{table}"
     );
 
+    // A page's report block is rewritten from the cells, the rest of the page kept.
+    let page = tmp.path().join("page.md");
+    let before = format!(
+        "# Page\n\n<!-- pbrl report --dir {out} -->\nstale\n<!-- end pbrl report -->\n\nkept\n"
+    );
+    std::fs::write(&page, &before).unwrap();
+    let o = pbrl(&["report", "--update", page.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let after = std::fs::read_to_string(&page).unwrap();
+    let expected = format!(
+        "# Page\n\n<!-- pbrl report --dir {out} -->\n\n{}\n\n<!-- end pbrl report -->\n\nkept\n",
+        table.trim_end()
+    );
+    assert_eq!(after, expected);
+    let o = pbrl(&["report", "--update", page.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("already in step"));
+    // --update takes its directories from the page, not from --dir.
+    let o = pbrl(&["report", "--update", page.to_str().unwrap(), "--dir", out]);
+    assert!(!o.status.success());
+
     // A result copied into another cell's folder.
     let wrong = tmp.path().join("pt__maze-umaze__s0");
     std::fs::create_dir(&wrong).unwrap();

@@ -144,6 +144,11 @@ pub enum Command {
         /// when the results sweep the budget, else the learning curves (Fig. 3 style).
         #[arg(long)]
         svg: Option<PathBuf>,
+        /// Rewrite the report blocks of these book pages from the cells they name instead
+        /// (a block: `<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`, DIR
+        /// relative to the current directory); repeatable.
+        #[arg(long, value_name = "PAGE", conflicts_with_all = ["dir", "format", "svg"])]
+        update: Vec<PathBuf>,
     },
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
     Chain(ChainArgs),
@@ -255,7 +260,18 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Report { dir, format, svg } => reporting::report(dir, *format, svg.as_deref()),
+        Command::Report {
+            dir,
+            format,
+            svg,
+            update,
+        } => {
+            if update.is_empty() {
+                reporting::report(dir, *format, svg.as_deref())
+            } else {
+                reporting::update_pages(update)
+            }
+        }
         Command::Chain(args) => chain::chain(args),
         Command::Bench(cmd) => bench::run(cmd),
     }

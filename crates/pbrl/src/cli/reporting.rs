@@ -22,37 +22,19 @@ pub(super) fn report(
     format: ReportFormat,
     svg: Option<&Path>,
 ) -> anyhow::Result<()> {
-    let mut results = Vec::new();
-    for dir in dirs {
-        let found = report::load_results(dir)?;
-        anyhow::ensure!(
-            !found.is_empty(),
-            "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
-            dir.display()
-        );
-        results.extend(found);
-    }
-    report::split_rows_by_settings(&mut results);
+    let results = report::load_reported(dirs)?;
     let dir = dirs
         .iter()
         .map(|d| d.display().to_string())
         .collect::<Vec<_>>()
         .join(", ");
-    let scale = report::scale_label(&results);
     if format == ReportFormat::Latex {
-        say!("{}", report::latex_table(&results, &scale));
+        say!(
+            "{}",
+            report::latex_table(&results, &report::scale_label(&results))
+        );
     } else {
-        say!("{}", report::score_table(&results, &scale));
-        say!("{}", report::aggregate_table(&results));
-        if let Some(t) = report::selection_table(&results) {
-            say!("{t}");
-        }
-        if let Some(t) = report::queries_table(&results) {
-            say!("{t}");
-        }
-        if let Some(line) = report::provenance_line(&results) {
-            say!("{line}\n");
-        }
+        say!("{}", report::markdown_report(&results).trim_end());
     }
     if let Some(path) = svg {
         let plot = report::results_svg(&results).ok_or_else(|| {
@@ -64,6 +46,36 @@ pub(super) fn report(
         })?;
         std::fs::write(path, plot).with_context(|| format!("writing {}", path.display()))?;
         note!("plot written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// Rewrites the report blocks of each page from the cells they name (directories relative
+/// to the current directory); a page already in step is left untouched.
+pub(super) fn update_pages(pages: &[PathBuf]) -> anyhow::Result<()> {
+    for page in pages {
+        let text =
+            std::fs::read_to_string(page).with_context(|| format!("reading {}", page.display()))?;
+        let (updated, blocks) = crate::pages::update_page(page, &text, Path::new("."))?;
+        if blocks == 0 {
+            anyhow::bail!(
+                "{} has no report block (`<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`)",
+                page.display()
+            );
+        }
+        if updated == text {
+            note!(
+                "{}: {blocks} report block(s), already in step with the cells",
+                page.display()
+            );
+        } else {
+            datasets::write_atomic(page, updated.as_bytes())
+                .with_context(|| format!("writing {}", page.display()))?;
+            note!(
+                "{}: {blocks} report block(s) rewritten from the cells",
+                page.display()
+            );
+        }
     }
     Ok(())
 }

@@ -1,0 +1,186 @@
+//! Book pages whose tables are `pbrl report`'s output, kept in step with the kept cells.
+//!
+//! A page marks each generated block with the report's arguments and an end line:
+//!
+//! ```markdown
+//! <!-- pbrl report --dir book/data/metaworld-fig3 -->
+//!
+//! Score (success rate x 100), …
+//!
+//! <!-- end pbrl report -->
+//! ```
+//!
+//! `pbrl report --update PAGE` rewrites every block from the cells it names (directories
+//! relative to the current directory, the workspace root for the book), and the book's test
+//! fails when a page's block differs from what the cells give: a page cannot fall behind, or
+//! run ahead of, the data it shows.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::report;
+
+/// The start marker's opening; the report's arguments follow it.
+const START: &str = "<!-- pbrl report";
+/// The end marker.
+const END: &str = "<!-- end pbrl report -->";
+
+/// One generated block of a page: its directories and the line span of its content.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportBlock {
+    /// The `--dir` arguments, as written.
+    pub dirs: Vec<PathBuf>,
+    /// Line index (0-based) of the start marker.
+    pub start: usize,
+    /// Line index of the end marker.
+    pub end: usize,
+}
+
+/// The generated blocks of `text` (the page at `page`, named in errors).
+pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>> {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut blocks = Vec::new();
+    let mut i = 0;
+    while i < lines.len() {
+        let line = lines[i].trim();
+        if line == END {
+            anyhow::bail!(
+                "{}:{}: `{END}` without a `{START} --dir …-->` before it",
+                page.display(),
+                i + 1
+            );
+        }
+        let Some(rest) = line.strip_prefix(START) else {
+            i += 1;
+            continue;
+        };
+        let args = rest.strip_suffix("-->").with_context(|| {
+            format!(
+                "{}:{}: a report marker must be one line ending in `-->`",
+                page.display(),
+                i + 1
+            )
+        })?;
+        let words: Vec<&str> = args.split_whitespace().collect();
+        let mut dirs = Vec::new();
+        for pair in words.chunks(2) {
+            match pair {
+                ["--dir", d] => dirs.push(PathBuf::from(d)),
+                _ => anyhow::bail!(
+                    "{}:{}: a report marker takes `--dir DIR` (repeatable) and nothing else, \
+                     found `{}`",
+                    page.display(),
+                    i + 1,
+                    pair.join(" ")
+                ),
+            }
+        }
+        anyhow::ensure!(
+            !dirs.is_empty(),
+            "{}:{}: a report marker names at least one `--dir DIR`",
+            page.display(),
+            i + 1
+        );
+        let end = (i + 1..lines.len())
+            .find(|&j| lines[j].trim() == END || lines[j].trim().starts_with(START))
+            .filter(|&j| lines[j].trim() == END)
+            .with_context(|| {
+                format!(
+                    "{}:{}: the report block has no `{END}` before the next block or the end",
+                    page.display(),
+                    i + 1
+                )
+            })?;
+        blocks.push(ReportBlock {
+            dirs,
+            start: i,
+            end,
+        });
+        i = end + 1;
+    }
+    Ok(blocks)
+}
+
+/// `text` with every generated block rewritten from its directories (resolved against
+/// `root`) and how many blocks it has. Everything outside the blocks is kept byte for byte.
+pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<(String, usize)> {
+    let blocks = report_blocks(page, text)?;
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let mut out = String::with_capacity(text.len());
+    let mut next = 0;
+    for b in &blocks {
+        out.extend(lines[next..=b.start].iter().copied());
+        if !lines[b.start].ends_with('\n') {
+            out.push('\n');
+        }
+        let dirs: Vec<PathBuf> = b.dirs.iter().map(|d| root.join(d)).collect();
+        let results = report::load_reported(&dirs)
+            .with_context(|| format!("{}:{}: the report block", page.display(), b.start + 1))?;
+        out.push('\n');
+        out.push_str(&report::markdown_report(&results));
+        out.push('\n');
+        next = b.end;
+    }
+    out.extend(lines[next..].iter().copied());
+    Ok((out, blocks.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn page() -> &'static Path {
+        Path::new("page.md")
+    }
+
+    #[test]
+    fn blocks_are_found_with_their_directories() {
+        let text =
+            "# T\n<!-- pbrl report --dir a --dir b/c -->\nold\n<!-- end pbrl report -->\ntail\n";
+        let blocks = report_blocks(page(), text).unwrap();
+        assert_eq!(
+            blocks,
+            [ReportBlock {
+                dirs: vec!["a".into(), "b/c".into()],
+                start: 1,
+                end: 3
+            }]
+        );
+    }
+
+    #[test]
+    fn malformed_markers_name_the_page_and_line() {
+        let err = |text: &str| report_blocks(page(), text).unwrap_err().to_string();
+        assert!(
+            err("x\n<!-- pbrl report --dir a -->\n").contains("page.md:2: the report block has no")
+        );
+        assert!(err("<!-- pbrl report --dir a -->\n<!-- pbrl report --dir b -->\n<!-- end pbrl report -->\n")
+            .contains("page.md:1: the report block has no"));
+        assert!(
+            err("<!-- pbrl report --svg x.svg -->\n<!-- end pbrl report -->\n")
+                .contains("page.md:1: a report marker takes `--dir DIR`")
+        );
+        assert!(err("<!-- pbrl report -->\n<!-- end pbrl report -->\n").contains("at least one"));
+        assert!(err("a\nb\n<!-- end pbrl report -->\n").contains("page.md:3:"));
+        assert!(err("<!-- pbrl report --dir a\n").contains("one line ending in `-->`"));
+    }
+
+    #[test]
+    fn a_missing_directory_is_an_error_naming_the_block() {
+        let text = "<!-- pbrl report --dir nowhere -->\n<!-- end pbrl report -->\n";
+        let tmp = tempfile::tempdir().unwrap();
+        let e = format!("{:#}", update_page(page(), text, tmp.path()).unwrap_err());
+        assert!(
+            e.contains("page.md:1: the report block") && e.contains("no finished cells"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_page_without_blocks_is_kept_as_it_is() {
+        let text = "# T\n\nno blocks here";
+        let (out, n) = update_page(page(), text, Path::new(".")).unwrap();
+        assert_eq!((out.as_str(), n), (text, 0));
+    }
+}
