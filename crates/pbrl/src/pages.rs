@@ -10,10 +10,13 @@
 //! <!-- end pbrl report -->
 //! ```
 //!
-//! `pbrl report --update PAGE` rewrites every block from the cells it names (directories
-//! relative to the current directory, the workspace root for the book), and the book's test
-//! fails when a page's block differs from what the cells give: a page cannot fall behind, or
-//! run ahead of, the data it shows.
+//! A marker may also name `--svg FILE`: the block's plot (`pbrl report --svg`), which the
+//! page shows with an image link of its own outside the block.
+//!
+//! `pbrl report --update PAGE` rewrites every block (and plot) from the cells it names
+//! (paths relative to the current directory, the workspace root for the book), and the
+//! book's test fails when a page's block or plot differs from what the cells give: a page
+//! cannot fall behind, or run ahead of, the data it shows.
 
 use std::path::{Path, PathBuf};
 
@@ -31,6 +34,8 @@ const END: &str = "<!-- end pbrl report -->";
 pub struct ReportBlock {
     /// The `--dir` arguments, as written.
     pub dirs: Vec<PathBuf>,
+    /// The `--svg` argument: where the block's plot is kept.
+    pub svg: Option<PathBuf>,
     /// Line index (0-based) of the start marker.
     pub start: usize,
     /// Line index of the end marker.
@@ -64,12 +69,14 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
         })?;
         let words: Vec<&str> = args.split_whitespace().collect();
         let mut dirs = Vec::new();
+        let mut svg = None;
         for pair in words.chunks(2) {
             match pair {
                 ["--dir", d] => dirs.push(PathBuf::from(d)),
+                ["--svg", f] if svg.is_none() => svg = Some(PathBuf::from(f)),
                 _ => anyhow::bail!(
-                    "{}:{}: a report marker takes `--dir DIR` (repeatable) and nothing else, \
-                     found `{}`",
+                    "{}:{}: a report marker takes `--dir DIR` (repeatable) and at most one \
+                     `--svg FILE`, found `{}`",
                     page.display(),
                     i + 1,
                     pair.join(" ")
@@ -94,6 +101,7 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
             })?;
         blocks.push(ReportBlock {
             dirs,
+            svg,
             start: i,
             end,
         });
@@ -102,10 +110,22 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
     Ok(blocks)
 }
 
-/// `text` with every generated block rewritten from its directories (resolved against
-/// `root`) and how many blocks it has. Everything outside the blocks is kept byte for byte.
-pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<(String, usize)> {
+/// A page as its cells give it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UpdatedPage {
+    /// The page's text, every block rewritten.
+    pub text: String,
+    /// How many blocks it has.
+    pub blocks: usize,
+    /// The plots its blocks name: (path resolved against the root, SVG text).
+    pub plots: Vec<(PathBuf, String)>,
+}
+
+/// `text` with every generated block rewritten from its directories (paths resolved against
+/// `root`), and the blocks' plots. Everything outside the blocks is kept byte for byte.
+pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<UpdatedPage> {
     let blocks = report_blocks(page, text)?;
+    let mut plots = Vec::new();
     let lines: Vec<&str> = text.split_inclusive('\n').collect();
     let mut out = String::with_capacity(text.len());
     let mut next = 0;
@@ -117,13 +137,29 @@ pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<(Stri
         let dirs: Vec<PathBuf> = b.dirs.iter().map(|d| root.join(d)).collect();
         let results = report::load_reported(&dirs)
             .with_context(|| format!("{}:{}: the report block", page.display(), b.start + 1))?;
+        if let Some(svg) = &b.svg {
+            let plot = report::results_svg(&results).with_context(|| {
+                format!(
+                    "{}:{}: nothing to plot for `--svg {}` (no method at two or more budgets \
+                     and no learning curve of two or more points)",
+                    page.display(),
+                    b.start + 1,
+                    svg.display()
+                )
+            })?;
+            plots.push((root.join(svg), plot));
+        }
         out.push('\n');
         out.push_str(&report::markdown_report(&results));
         out.push('\n');
         next = b.end;
     }
     out.extend(lines[next..].iter().copied());
-    Ok((out, blocks.len()))
+    Ok(UpdatedPage {
+        text: out,
+        blocks: blocks.len(),
+        plots,
+    })
 }
 
 #[cfg(test)]
@@ -135,14 +171,15 @@ mod tests {
     }
 
     #[test]
-    fn blocks_are_found_with_their_directories() {
-        let text =
-            "# T\n<!-- pbrl report --dir a --dir b/c -->\nold\n<!-- end pbrl report -->\ntail\n";
+    fn blocks_are_found_with_their_directories_and_plot() {
+        let text = "# T\n<!-- pbrl report --dir a --dir b/c --svg p.svg -->\nold\n\
+                    <!-- end pbrl report -->\ntail\n";
         let blocks = report_blocks(page(), text).unwrap();
         assert_eq!(
             blocks,
             [ReportBlock {
                 dirs: vec!["a".into(), "b/c".into()],
+                svg: Some("p.svg".into()),
                 start: 1,
                 end: 3
             }]
@@ -152,17 +189,22 @@ mod tests {
     #[test]
     fn malformed_markers_name_the_page_and_line() {
         let err = |text: &str| report_blocks(page(), text).unwrap_err().to_string();
+        let end = "<!-- end pbrl report -->\n";
         assert!(
             err("x\n<!-- pbrl report --dir a -->\n").contains("page.md:2: the report block has no")
         );
-        assert!(err("<!-- pbrl report --dir a -->\n<!-- pbrl report --dir b -->\n<!-- end pbrl report -->\n")
-            .contains("page.md:1: the report block has no"));
-        assert!(
-            err("<!-- pbrl report --svg x.svg -->\n<!-- end pbrl report -->\n")
-                .contains("page.md:1: a report marker takes `--dir DIR`")
-        );
-        assert!(err("<!-- pbrl report -->\n<!-- end pbrl report -->\n").contains("at least one"));
-        assert!(err("a\nb\n<!-- end pbrl report -->\n").contains("page.md:3:"));
+        assert!(err(&format!(
+            "<!-- pbrl report --dir a -->\n<!-- pbrl report --dir b -->\n{end}"
+        ))
+        .contains("page.md:1: the report block has no"));
+        assert!(err(&format!("<!-- pbrl report --format latex -->\n{end}"))
+            .contains("page.md:1: a report marker takes `--dir DIR`"));
+        assert!(err(&format!(
+            "<!-- pbrl report --dir a --svg x.svg --svg y.svg -->\n{end}"
+        ))
+        .contains("at most one `--svg FILE`, found `--svg y.svg`"));
+        assert!(err(&format!("<!-- pbrl report -->\n{end}")).contains("at least one"));
+        assert!(err(&format!("a\nb\n{end}")).contains("page.md:3:"));
         assert!(err("<!-- pbrl report --dir a\n").contains("one line ending in `-->`"));
     }
 
@@ -180,7 +222,8 @@ mod tests {
     #[test]
     fn a_page_without_blocks_is_kept_as_it_is() {
         let text = "# T\n\nno blocks here";
-        let (out, n) = update_page(page(), text, Path::new(".")).unwrap();
-        assert_eq!((out.as_str(), n), (text, 0));
+        let out = update_page(page(), text, Path::new(".")).unwrap();
+        assert_eq!((out.text.as_str(), out.blocks), (text, 0));
+        assert!(out.plots.is_empty());
     }
 }

@@ -30,9 +30,31 @@ pub struct Chart {
     pub series: Vec<Series>,
 }
 
-const PALETTE: [&str; 8] = [
+/// Ten colours (matplotlib's "tab10"); series beyond them repeat the colours dashed.
+const PALETTE: [&str; 10] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+    "#bcbd22", "#7f7f7f",
 ];
+/// The line patterns of successive rounds through the palette.
+const DASHES: [&str; 3] = ["", "7,4", "2,3"];
+
+/// The colour and dash pattern of the `k`-th series label of a figure.
+fn style(k: usize) -> (&'static str, &'static str) {
+    (
+        PALETTE[k % PALETTE.len()],
+        DASHES[(k / PALETTE.len()) % DASHES.len()],
+    )
+}
+
+/// `stroke-dasharray` for a pattern ("" for a solid line).
+fn dash_attr(dash: &str) -> String {
+    if dash.is_empty() {
+        String::new()
+    } else {
+        format!(r#" stroke-dasharray="{dash}""#)
+    }
+}
+
 const W: f64 = 440.0;
 const H: f64 = 320.0;
 const LEFT: f64 = 64.0;
@@ -109,7 +131,8 @@ fn bounds(chart: &Chart) -> (f64, f64, f64, f64) {
     (x0, x1, if y0 == 0.0 { 0.0 } else { y0 - pad }, y1 + pad)
 }
 
-fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
+/// One chart at `(ox, oy)`; a series' style is that of its label's index in `labels`.
+fn panel(out: &mut String, chart: &Chart, labels: &[&str], ox: f64, oy: f64) {
     let (x0, x1, y0, y1) = bounds(chart);
     let (pw, ph) = (W - LEFT - RIGHT, H - TOP - BOTTOM);
     let px = |x: f64| ox + LEFT + (x - x0) / (x1 - x0) * pw;
@@ -164,18 +187,9 @@ fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
         oy + TOP + ph / 2.0,
         escape(&chart.y_label)
     );
-    if !chart.series.is_empty() {
-        let _ = writeln!(
-            out,
-            r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#fff" fill-opacity="0.85" stroke="#bbb"/>"##,
-            ox + LEFT + pw - LEGEND_W - 6.0,
-            oy + TOP + 4.0,
-            LEGEND_W,
-            16.0 * chart.series.len() as f64 + 4.0
-        );
-    }
-    for (k, s) in chart.series.iter().enumerate() {
-        let color = PALETTE[k % PALETTE.len()];
+    for s in &chart.series {
+        let k = labels.iter().position(|l| *l == s.label).unwrap_or(0);
+        let (color, dash) = style(k);
         if let Some(band) = &s.band {
             let upper = s
                 .points
@@ -205,29 +219,32 @@ fn panel(out: &mut String, chart: &Chart, ox: f64, oy: f64) {
             .collect();
         let _ = writeln!(
             out,
-            r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,
-            pts.join(" ")
-        );
-        let ly = oy + TOP + 16.0 + 16.0 * k as f64;
-        let lx = ox + LEFT + pw - LEGEND_W;
-        let _ = writeln!(
-            out,
-            r#"<line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="3"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"#,
-            ly - 4.0,
-            lx + 18.0,
-            ly - 4.0,
-            lx + 24.0,
-            ly,
-            escape(&s.label)
+            r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"{}/>"#,
+            pts.join(" "),
+            dash_attr(dash)
         );
     }
 }
 
-/// A figure: a title above a grid of panels, at most `columns` per row.
+/// A figure: a title above a grid of panels, at most `columns` per row, and one legend
+/// beside the grid (a label has the same colour and pattern in every panel).
 pub fn render_svg(title: &str, charts: &[Chart], columns: usize) -> String {
+    let mut labels: Vec<&str> = Vec::new();
+    for s in charts.iter().flat_map(|c| &c.series) {
+        if !labels.contains(&s.label.as_str()) {
+            labels.push(&s.label);
+        }
+    }
     let cols = columns.clamp(1, charts.len().max(1));
     let rows = charts.len().div_ceil(cols).max(1);
-    let (width, height) = (W * cols as f64, 30.0 + H * rows as f64);
+    let legend_h = 16.0 * labels.len() as f64 + 8.0;
+    let width = W * cols as f64
+        + if labels.is_empty() {
+            0.0
+        } else {
+            LEGEND_W + 16.0
+        };
+    let height = 30.0 + (H * rows as f64).max(TOP + legend_h + 8.0);
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -244,9 +261,32 @@ pub fn render_svg(title: &str, charts: &[Chart], columns: usize) -> String {
         panel(
             &mut out,
             c,
+            &labels,
             W * (i % cols) as f64,
             30.0 + H * (i / cols) as f64,
         );
+    }
+    if !labels.is_empty() {
+        let (lx, ly) = (W * cols as f64 + 4.0, 30.0 + TOP);
+        let _ = writeln!(
+            out,
+            r##"<rect x="{lx:.1}" y="{ly:.1}" width="{LEGEND_W:.1}" height="{legend_h:.1}" fill="#fff" stroke="#bbb"/>"##
+        );
+        for (k, label) in labels.iter().enumerate() {
+            let (color, dash) = style(k);
+            let y = ly + 16.0 + 16.0 * k as f64;
+            let _ = writeln!(
+                out,
+                r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="3"{}/><text x="{:.1}" y="{y:.1}" font-size="11">{}</text>"#,
+                lx + 6.0,
+                y - 4.0,
+                lx + 28.0,
+                y - 4.0,
+                dash_attr(dash),
+                lx + 34.0,
+                escape(label)
+            );
+        }
     }
     out.push_str("</svg>\n");
     out
@@ -287,7 +327,37 @@ mod tests {
         };
         let svg = render_svg("T", &[chart.clone(), chart], 2);
         assert_eq!(svg.matches("<polyline").count(), 4);
+        // One legend for the figure: an entry per label, not per panel.
+        assert_eq!(svg.matches(">one</text>").count(), 1);
         assert_eq!(svg.matches("<polygon").count(), 2);
         assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));
+    }
+
+    #[test]
+    fn labels_keep_their_style_across_panels_and_beyond_the_palette_lines_are_dashed() {
+        let series = |label: &str| Series {
+            label: label.into(),
+            points: vec![(0.0, 0.0), (1.0, 1.0)],
+            band: None,
+        };
+        let chart = |labels: &[&str]| Chart {
+            title: "p".into(),
+            x_label: "x".into(),
+            y_label: "y".into(),
+            series: labels.iter().map(|l| series(l)).collect(),
+        };
+        // "b" is the second label of the figure, though first in the second panel.
+        let svg = render_svg("T", &[chart(&["a", "b"]), chart(&["b"])], 2);
+        let b = format!(r#"stroke="{}" stroke-width="2""#, PALETTE[1]);
+        assert_eq!(svg.matches(&b).count(), 2, "{svg}");
+        let many: Vec<String> = (0..12).map(|i| format!("m{i}")).collect();
+        let refs: Vec<&str> = many.iter().map(String::as_str).collect();
+        let svg = render_svg("T", &[chart(&refs)], 1);
+        assert_eq!(
+            svg.matches(r#"stroke-dasharray="7,4""#).count(),
+            4,
+            "2 lines + 2 legend keys"
+        );
+        assert_ne!(style(0), style(10));
     }
 }

@@ -50,30 +50,45 @@ pub(super) fn report(
     Ok(())
 }
 
-/// Rewrites the report blocks of each page from the cells they name (directories relative
-/// to the current directory); a page already in step is left untouched.
+/// Rewrites the report blocks (and plots) of each page from the cells they name (paths
+/// relative to the current directory); what is already in step is left untouched.
 pub(super) fn update_pages(pages: &[PathBuf]) -> anyhow::Result<()> {
+    let write = |path: &Path, text: &str| {
+        datasets::write_atomic(path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))
+    };
     for page in pages {
         let text =
             std::fs::read_to_string(page).with_context(|| format!("reading {}", page.display()))?;
-        let (updated, blocks) = crate::pages::update_page(page, &text, Path::new("."))?;
+        let updated = crate::pages::update_page(page, &text, Path::new("."))?;
+        let blocks = updated.blocks;
         if blocks == 0 {
             anyhow::bail!(
                 "{} has no report block (`<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`)",
                 page.display()
             );
         }
-        if updated == text {
+        let mut changed = Vec::new();
+        for (path, plot) in &updated.plots {
+            if std::fs::read_to_string(path).ok().as_deref() != Some(plot.as_str()) {
+                write(path, plot)?;
+                changed.push(path.display().to_string());
+            }
+        }
+        if updated.text != text {
+            write(page, &updated.text)?;
+            changed.push(page.display().to_string());
+        }
+        if changed.is_empty() {
             note!(
                 "{}: {blocks} report block(s), already in step with the cells",
                 page.display()
             );
         } else {
-            datasets::write_atomic(page, updated.as_bytes())
-                .with_context(|| format!("writing {}", page.display()))?;
             note!(
-                "{}: {blocks} report block(s) rewritten from the cells",
-                page.display()
+                "{}: {blocks} report block(s); rewritten from the cells: {}",
+                page.display(),
+                changed.join(", ")
             );
         }
     }
