@@ -157,7 +157,8 @@ pub struct Written {
     pub svg: PathBuf,
 }
 
-fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
+/// Writes `text` to `path` atomically, the error naming the file.
+pub(crate) fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     datasets::write_atomic(path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
 }

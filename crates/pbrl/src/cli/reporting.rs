@@ -53,10 +53,6 @@ pub(super) fn report(
 /// Rewrites the report blocks (and plots) of each page from the cells they name (paths
 /// relative to the current directory); what is already in step is left untouched.
 pub(super) fn update_pages(pages: &[PathBuf]) -> anyhow::Result<()> {
-    let write = |path: &Path, text: &str| {
-        datasets::write_atomic(path, text.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))
-    };
     for page in pages {
         let text =
             std::fs::read_to_string(page).with_context(|| format!("reading {}", page.display()))?;
@@ -71,12 +67,12 @@ pub(super) fn update_pages(pages: &[PathBuf]) -> anyhow::Result<()> {
         let mut changed = Vec::new();
         for (path, plot) in &updated.plots {
             if std::fs::read_to_string(path).ok().as_deref() != Some(plot.as_str()) {
-                write(path, plot)?;
+                report::write_atomic(path, plot)?;
                 changed.push(path.display().to_string());
             }
         }
         if updated.text != text {
-            write(page, &updated.text)?;
+            report::write_atomic(page, &updated.text)?;
             changed.push(page.display().to_string());
         }
         if changed.is_empty() {
