@@ -303,6 +303,33 @@ fn threads_and_chunked_steps_do_not_change_results() {
     }
 }
 
+/// The runner promises that a cell's numbers do not depend on the threads its kernels get
+/// (one per worker, or every core for a lone worker). At the paper's widths and batch the
+/// products are large enough to be split over the pool's threads, so this runs the same
+/// agent on a one-thread and a two-thread pool and compares the losses bit for bit.
+#[test]
+fn the_pool_size_does_not_change_results_at_the_paper_widths() {
+    let ds = PointNav::dataset(20, 8);
+    let config = IqlConfig {
+        hidden: vec![256, 256],
+        batch_size: 256,
+        ..small_config()
+    };
+    let data = IqlData::new(&ds, RewardSource::Dataset, &config).unwrap();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            assert_eq!(nn_kernels::gemm_threads(256 * 256 * 256), threads);
+            let mut agent = Iql::new(config.clone(), data.clone(), 3).unwrap();
+            let losses: Vec<_> = (0..12).map(|_| agent.step().unwrap()).collect();
+            (losses, agent.policy(0).act(&[0.2, 0.4]).unwrap())
+        })
+    };
+    assert_eq!(run(1), run(2));
+}
 #[test]
 fn one_update_moves_every_trained_parameter_tensor() {
     one_update_moves_every_parameter(false);

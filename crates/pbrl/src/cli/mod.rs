@@ -97,6 +97,10 @@ pub enum Command {
         #[arg(long)]
         seeds: Option<u64>,
         /// Worker threads, one cell each (0: one per core).
+        ///
+        /// With several workers each cell's kernels get one thread; one worker gives its kernels
+        /// every core. With another pbrl process on the same machine, set `RAYON_NUM_THREADS=1`
+        /// for each (the numbers do not depend on threads), or the two oversubscribe the cores.
         #[arg(long, default_value_t = 0)]
         workers: usize,
         /// Local, or a Slurm job array.
