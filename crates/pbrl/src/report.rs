@@ -247,10 +247,9 @@ pub fn load_reported(dirs: &[PathBuf]) -> anyhow::Result<Vec<oprl_baselines::Cel
 /// diagnostics and the Fig. 4 table where the results have them, and the provenance line,
 /// separated by blank lines.
 pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
-    let mut parts = vec![
-        score_table(results, &scale_label(results)),
-        aggregate_table(results),
-    ];
+    let mut parts = vec![score_table(results, &scale_label(results))];
+    parts.extend(seeds_table(results));
+    parts.push(aggregate_table(results));
     parts.extend(selection_table(results));
     parts.extend(queries_table(results));
     parts.extend(provenance_line(results));
@@ -340,6 +339,63 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
         );
     }
     out
+}
+
+/// Every cell's score by seed: one row per method, one column per task, the scores in seed
+/// order with `–` where a seed of the sweep has no result (yet), so that a page's prose about
+/// single seeds, and a reader's own statistics, start from the numbers themselves. `None`
+/// when no entry has more than one seed (the score table then holds every number).
+pub fn seeds_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let summary = oprl_baselines::summarize(results);
+    if summary.iter().all(|s| s.seeds < 2) {
+        return None;
+    }
+    let (methods, tasks) = rows_and_columns(&summary);
+    let mut seeds: Vec<u64> = results.iter().map(|r| r.spec.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let listed = if seeds.iter().zip(0..).all(|(&s, i)| s == i) {
+        format!("seeds 0–{}", seeds.len() - 1)
+    } else {
+        let names: Vec<String> = seeds.iter().map(u64::to_string).collect();
+        format!("seeds {}", names.join(", "))
+    };
+    let mut out = format!(
+        "Score per seed ({listed}, in that order; – not computed):\n\n| method | {} |\n|---|{}\n",
+        tasks.join(" | "),
+        "---|".repeat(tasks.len())
+    );
+    for m in &methods {
+        let mut row = format!("| {m} |");
+        for t in &tasks {
+            let entry: Vec<String> = seeds
+                .iter()
+                .map(|&seed| {
+                    results
+                        .iter()
+                        .find(|r| {
+                            r.spec.seed == seed
+                                && &r.spec.method.label() == m
+                                && &r.spec.task.name() == t
+                        })
+                        .map_or_else(|| "–".to_string(), |r| seed_score(r.score))
+                })
+                .collect();
+            let _ = write!(row, " {} |", entry.join(" "));
+        }
+        let _ = writeln!(out, "{row}");
+    }
+    Some(out)
+}
+
+/// A score as the per-seed table prints it: whole numbers without a decimal (a success rate
+/// of 50 episodes is a whole percentage; `28.000000000000004` is 28), others to one decimal.
+fn seed_score(score: f64) -> String {
+    if (score - score.round()).abs() < 1e-6 {
+        format!("{score:.0}")
+    } else {
+        format!("{score:.1}")
+    }
 }
 
 /// Per method: the IQM of every run (all tasks and seeds) with its 95% stratified-bootstrap
@@ -828,6 +884,26 @@ mod tests {
             full.contains("over 2 seeds") && !full.contains("[n ="),
             "{full}"
         );
+    }
+
+    #[test]
+    fn the_per_seed_table_lists_every_score_in_seed_order() {
+        let results = vec![
+            cell("pt", None, 1, 28.000000000000004, &[]),
+            cell("pt", None, 0, 8.0, &[]),
+            cell("pt", None, 2, 12.5, &[]),
+            cell("opride", None, 0, 50.0, &[]),
+        ];
+        let t = seeds_table(&results).unwrap();
+        assert!(t.contains("(seeds 0–2, in that order"), "{t}");
+        assert!(t.contains("| pt | 8 28 12.5 |"), "{t}");
+        assert!(t.contains("| opride | 50 – – |"), "{t}");
+        // Seeds that do not start at 0 are named.
+        let later = vec![cell("pt", None, 3, 1.0, &[]), cell("pt", None, 5, 2.0, &[])];
+        assert!(seeds_table(&later).unwrap().contains("(seeds 3, 5, in"));
+        // One seed per entry: the score table already holds every number.
+        assert!(seeds_table(&results[..1]).is_none());
+        assert!(markdown_report(&results).contains("Score per seed"));
     }
 
     #[test]
