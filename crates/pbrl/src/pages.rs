@@ -124,6 +124,16 @@ pub struct UpdatedPage {
 /// `text` with every generated block rewritten from its directories (paths resolved against
 /// `root`), and the blocks' plots. Everything outside the blocks is kept byte for byte.
 pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<UpdatedPage> {
+    update_page_where(page, text, root, &|_| true)
+}
+
+/// [`update_page`] from the cells whose `result.json` path `keep` accepts.
+pub fn update_page_where(
+    page: &Path,
+    text: &str,
+    root: &Path,
+    keep: &dyn Fn(&Path) -> bool,
+) -> anyhow::Result<UpdatedPage> {
     let blocks = report_blocks(page, text)?;
     let mut plots = Vec::new();
     let lines: Vec<&str> = text.split_inclusive('\n').collect();
@@ -135,7 +145,7 @@ pub fn update_page(page: &Path, text: &str, root: &Path) -> anyhow::Result<Updat
             out.push('\n');
         }
         let dirs: Vec<PathBuf> = b.dirs.iter().map(|d| root.join(d)).collect();
-        let results = report::load_reported(&dirs)
+        let results = report::load_reported_where(&dirs, keep)
             .with_context(|| format!("{}:{}: the report block", page.display(), b.start + 1))?;
         if let Some(svg) = &b.svg {
             let plot = report::results_svg(&results).with_context(|| {

@@ -183,6 +183,15 @@ pub fn write_figure(fig: &FigureResults, dir: &Path) -> anyhow::Result<Written> 
 /// no `cells` folder, `<dir>/*/result.json` (the parent of `pbrl run` directories), sorted by
 /// cell id. Cells still in flight (no `result.json` yet) are not results and are left out.
 pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
+    load_results_where(dir, &|_| true)
+}
+
+/// [`load_results`], keeping only the cells whose `result.json` path `keep` accepts (the book
+/// test holds pages to the committed cells, not to those a running sweep just wrote).
+pub fn load_results_where(
+    dir: &Path,
+    keep: &dyn Fn(&Path) -> bool,
+) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
     let cells = if dir.join("cells").is_dir() {
         dir.join("cells")
     } else {
@@ -202,6 +211,9 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
     folders.sort();
     for folder in folders {
         let p = folder.join("result.json");
+        if !keep(&p) {
+            continue;
+        }
         let text = match std::fs::read_to_string(&p) {
             Ok(t) => t,
             // A cell still running (or never started) has no result yet.
@@ -229,9 +241,17 @@ pub fn load_results(dir: &Path) -> anyhow::Result<Vec<oprl_baselines::CellResult
 /// settings split into a row per setting ([`split_rows_by_settings`]): what `pbrl report`
 /// reports. A directory without a finished cell is an error naming it.
 pub fn load_reported(dirs: &[PathBuf]) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
+    load_reported_where(dirs, &|_| true)
+}
+
+/// [`load_reported`] of the cells whose `result.json` path `keep` accepts.
+pub fn load_reported_where(
+    dirs: &[PathBuf],
+    keep: &dyn Fn(&Path) -> bool,
+) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
     let mut results = Vec::new();
     for dir in dirs {
-        let found = load_results(dir)?;
+        let found = load_results_where(dir, keep)?;
         anyhow::ensure!(
             !found.is_empty(),
             "no finished cells under {} (expected <dir>/cells/*/result.json or <dir>/*/result.json)",
