@@ -97,6 +97,41 @@ fn paper_table_of(task: &str) -> Option<&'static PaperTable> {
     paper_tables().iter().find(|t| t.tasks.contains_key(task))
 }
 
+/// The ranks of `values` from 1, tied values sharing the mean of their ranks.
+fn ranks(values: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&i, &j| values[i].total_cmp(&values[j]));
+    let mut r = vec![0.0; values.len()];
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start + 1;
+        while end < order.len() && values[order[end]] == values[order[start]] {
+            end += 1;
+        }
+        // Positions start..end (0-based) hold ranks start+1..=end: their mean.
+        let shared = (start + end + 1) as f64 / 2.0;
+        for &i in &order[start..end] {
+            r[i] = shared;
+        }
+        start = end;
+    }
+    r
+}
+
+/// Spearman's rank correlation of two paired series (ties get their mean rank; the Pearson
+/// correlation of the ranks, [`pref_model::pearson`]). `None` for fewer than three pairs or
+/// when either series is constant (the correlation is undefined there, not 0).
+pub fn spearman(a: &[f64], b: &[f64]) -> Option<f64> {
+    let n = a.len().min(b.len());
+    let constant = |v: &[f64]| v.iter().all(|&x| x == v[0]);
+    if n < 3 || constant(&a[..n]) || constant(&b[..n]) {
+        return None;
+    }
+    // Ranks are whole or half numbers far below 2^24: exact in f32.
+    let to_f32 = |v: &[f64]| ranks(v).into_iter().map(|x| x as f32).collect::<Vec<f32>>();
+    Some(pref_model::pearson(&to_f32(&a[..n]), &to_f32(&b[..n])))
+}
+
 /// The paper's score (mean, std over 5 seeds, 10 queries, paper scale) for `method` on
 /// `task` (our `-v3` name of its Meta-World `-v2` task, or the D4RL AntMaze name), where it
 /// published one: OPRL, PT, PT+PDS, OPRIDE and True Reward on the 30 Meta-World tasks of
@@ -128,6 +163,23 @@ mod tests {
         assert!(lo <= p && p <= hi, "{lo} {p} {hi}");
         let (p, lo, hi) = iqm_with_ci(&[vec![4.0; 3], vec![4.0; 3]], 100, 0.95, 0);
         assert_eq!((p, lo, hi), (4.0, 4.0, 4.0));
+    }
+
+    #[test]
+    fn spearman_is_the_rank_correlation_with_mean_ranks_for_ties() {
+        assert_eq!(ranks(&[10.0, 30.0, 20.0, 20.0]), [1.0, 4.0, 2.5, 2.5]);
+        // Monotone but not linear: 1 exactly; reversed: -1.
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let b = [1.0, 8.0, 27.0, 64.0, 125.0];
+        assert!((spearman(&a, &b).unwrap() - 1.0).abs() < 1e-12);
+        let rev: Vec<f64> = b.iter().rev().copied().collect();
+        assert!((spearman(&a, &rev).unwrap() + 1.0).abs() < 1e-12);
+        // With ties, by hand: ranks [1, 2, 3, 4] and [1.5, 1.5, 3, 4]; Pearson of those.
+        let r = spearman(&[1.0, 2.0, 3.0, 4.0], &[5.0, 5.0, 6.0, 9.0]).unwrap();
+        let expected = 4.5 / (5.0f64 * 4.5).sqrt();
+        assert!((r - expected).abs() < 1e-6, "{r} vs {expected}");
+        assert_eq!(spearman(&[1.0, 2.0], &[1.0, 2.0]), None);
+        assert_eq!(spearman(&[1.0, 2.0, 3.0], &[8.0, 8.0, 8.0]), None);
     }
 
     #[test]

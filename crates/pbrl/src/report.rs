@@ -270,6 +270,7 @@ pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
     let mut parts = vec![score_table(results, &scale_label(results))];
     parts.extend(seeds_table(results));
     parts.push(aggregate_table(results));
+    parts.extend(reward_and_score_line(results));
     parts.extend(selection_table(results));
     parts.extend(queries_table(results));
     parts.extend(provenance_line(results));
@@ -475,6 +476,60 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
         );
     }
     out
+}
+
+/// How far the learned reward's quality goes with the score, task by task (tasks differ in
+/// difficulty, so cells of different tasks are not ranked together): over each task's
+/// learned-reward cells (every method and seed), Spearman's ρ of the score with the held-out
+/// pair accuracy and with the reward correlation. Where ρ is high the score follows what the
+/// labels taught, and a method's reward diagnostics are a quieter read of it than its score;
+/// where it is low, IQL or evaluation noise decides. Tasks of fewer than five such cells are
+/// left out; `None` when none is left.
+pub fn reward_and_score_line(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let mut tasks: Vec<String> = Vec::new();
+    for r in results {
+        if !tasks.contains(&r.spec.task.name()) {
+            tasks.push(r.spec.task.name());
+        }
+    }
+    let rho = |x: &[f64], y: &[f64]| {
+        oprl_baselines::spearman(x, y)
+            .map_or("undefined (constant)".to_string(), |r| format!("{r:.2}"))
+    };
+    let mut entries = Vec::new();
+    for t in &tasks {
+        let cells: Vec<(f64, f64, f64)> = results
+            .iter()
+            .filter(|r| &r.spec.task.name() == t)
+            .filter_map(|r| {
+                let d = r.reward.as_ref()?;
+                (d.pair_accuracy.is_finite() && d.reward_correlation.is_finite()).then_some((
+                    r.score,
+                    d.pair_accuracy,
+                    d.reward_correlation,
+                ))
+            })
+            .collect();
+        if cells.len() < 5 {
+            continue;
+        }
+        let column = |i: usize| -> Vec<f64> { cells.iter().map(|c| [c.0, c.1, c.2][i]).collect() };
+        let score = column(0);
+        entries.push(format!(
+            "{t} {} / {} (n = {})",
+            rho(&column(1), &score),
+            rho(&column(2), &score),
+            cells.len()
+        ));
+    }
+    if entries.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "Reward quality and score, per task over its learned-reward cells: Spearman ρ of the \
+         score with the held-out pair accuracy / with the reward correlation: {}.",
+        entries.join("; ")
+    ))
 }
 
 /// Which code and CPUs computed the cells, with a count each: `"Computed at 274aa98 (12
@@ -924,6 +979,44 @@ mod tests {
         // One seed per entry: the score table already holds every number.
         assert!(seeds_table(&results[..1]).is_none());
         assert!(markdown_report(&results).contains("Score per seed"));
+    }
+
+    #[test]
+    fn the_reward_and_score_line_ranks_cells_by_reward_quality() {
+        let with = |seed: u64, score: f64, acc: f64| {
+            let mut c = cell("pt", None, seed, score, &[]);
+            c.reward = Some(oprl_baselines::RewardDiagnostics {
+                labels: 10,
+                label_accuracy: 1.0,
+                pair_accuracy: acc,
+                reward_correlation: acc / 2.0,
+                round_losses: Vec::new(),
+                label_loss: None,
+                recorded: None,
+            });
+            c
+        };
+        let mut results: Vec<CellResult> = (0..4)
+            .map(|s| with(s, 10.0 * s as f64, 0.5 + 0.1 * s as f64))
+            .collect();
+        assert!(
+            reward_and_score_line(&results).is_none(),
+            "fewer than 5 cells"
+        );
+        results.push(with(4, 100.0, 0.95));
+        // A True Reward cell has no learned reward and is not counted.
+        results.push(cell("true-reward", None, 0, 0.0, &[]));
+        let line = reward_and_score_line(&results).unwrap();
+        assert!(line.contains("maze-umaze 1.00 / 1.00 (n = 5)"), "{line}");
+        // Cells of another task are ranked on their own, and a task of too few is left out.
+        let mut other = with(5, 0.0, 0.1);
+        other.spec.task = Task::parse("maze-medium").unwrap();
+        results.push(other);
+        let line = reward_and_score_line(&results).unwrap();
+        assert!(
+            line.contains("maze-umaze 1.00 / 1.00 (n = 5).") && !line.contains("maze-medium"),
+            "{line}"
+        );
     }
 
     #[test]
