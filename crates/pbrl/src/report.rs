@@ -263,9 +263,9 @@ pub fn load_reported_where(
     Ok(results)
 }
 
-/// `pbrl report`'s Markdown: the score table, the IQM and reward diagnostics, the selection
-/// diagnostics and the Fig. 4 table where the results have them, and the provenance line,
-/// separated by blank lines.
+/// `pbrl report`'s Markdown: the score table, the scores per seed, the IQM and reward
+/// diagnostics, the reward-quality line, the selection diagnostics and the Fig. 4 table where
+/// the results have them, and the provenance line, separated by blank lines.
 pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
     let mut parts = vec![score_table(results, &scale_label(results))];
     parts.extend(seeds_table(results));

@@ -140,8 +140,9 @@ pub enum Command {
         /// cells ran at different settings gets a row per setting, named by what differs.
         #[arg(long, default_value = "results/demo", num_args = 1)]
         dir: Vec<PathBuf>,
-        /// `markdown` (the score table with the paper's numbers beside ours, then the IQM,
-        /// reward diagnostics and time per method) or `latex` (the score table).
+        /// `markdown` (the score table with the paper's numbers beside ours, the scores per
+        /// seed, then the IQM, reward diagnostics and time per method) or `latex` (the score
+        /// table).
         #[arg(long, value_enum, default_value = "markdown")]
         format: ReportFormat,
         /// Also write the plot here as SVG: score against the number of queries (Fig. 4)

@@ -9,8 +9,8 @@ use crate::report;
 /// What `pbrl report` prints.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ReportFormat {
-    /// The score table with the paper's numbers beside ours, then the IQM, reward and
-    /// selection diagnostics and time per method.
+    /// The score table with the paper's numbers beside ours, the scores per seed, then the
+    /// IQM, reward and selection diagnostics and time per method.
     Markdown,
     /// The score table as a booktabs `tabular`.
     Latex,
