@@ -7,8 +7,11 @@
 //! - A cell being computed holds `.locks/<id>.lock` (an OS `flock`, released when the
 //!   process dies); a failed one leaves `.locks/<id>.error` with the message, removed when the
 //!   cell later finishes.
-//! - A local sweep holds the directory's lock exclusively; cell tasks hold it shared, so the
-//!   two never write one directory at once while tasks of one array run side by side.
+//! - Any number of writers share a directory: local sweeps (`pbrl ablate` in several
+//!   processes or on several machines over a shared filesystem) and the tasks of job arrays.
+//!   The cell locks are the only coordination: each cell is computed once, by whoever takes
+//!   its lock first; a local sweep that finds a cell taken moves on and, at its end, waits for
+//!   it (and computes it itself if its holder died without a result).
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cell::{run_cell, CellResult, CellSpec};
 use crate::error::{Error, Result};
-use crate::sweep::{cell_dir, load_cell, SweepLock};
+use crate::sweep::{cell_dir, load_cell};
 
 /// The cell list of a results directory.
 pub const CELLS_FILE: &str = "cells.json";
@@ -141,21 +144,72 @@ impl CellLock {
             Err(std::fs::TryLockError::Error(source)) => Err(Error::Io { path, source }),
         }
     }
+
+    /// Takes `spec`'s lock in `dir`, waiting while another process holds it (until that
+    /// process finishes the cell or dies).
+    pub fn acquire(dir: &Path, spec: &CellSpec) -> Result<CellLock> {
+        let path = lock_path(dir, spec);
+        let file = open_lock(&path)?;
+        file.lock().map_err(io(&path))?;
+        Ok(CellLock { _file: file })
+    }
+}
+
+/// What [`try_compute_cell`] did with a cell.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CellOutcome {
+    /// This call computed it.
+    Computed(CellResult),
+    /// It was finished already (perhaps by another process meanwhile).
+    Found(CellResult),
+    /// Another process holds its lock: it is being computed there.
+    Busy,
+}
+
+impl CellOutcome {
+    /// The result, unless the cell is being computed elsewhere.
+    pub fn into_result(self) -> Option<CellResult> {
+        match self {
+            CellOutcome::Computed(r) | CellOutcome::Found(r) => Some(r),
+            CellOutcome::Busy => None,
+        }
+    }
+}
+
+/// Computes `spec` into `dir` under its cell lock unless it is finished or another process
+/// holds the lock. A failure is noted beside the lock (for `pbrl sweep status`) and returned.
+pub fn try_compute_cell(dir: &Path, spec: &CellSpec) -> Result<CellOutcome> {
+    if let Some(r) = load_cell(dir, spec)? {
+        return Ok(CellOutcome::Found(r));
+    }
+    match CellLock::try_acquire(dir, spec)? {
+        Some(lock) => compute_locked(dir, spec, lock),
+        None => Ok(CellOutcome::Busy),
+    }
+}
+
+/// [`try_compute_cell`] that waits for a cell another process holds: its result once that
+/// process finishes it, or this call's own when the other died before finishing.
+pub fn wait_for_cell(dir: &Path, spec: &CellSpec) -> Result<CellOutcome> {
+    if let Some(r) = load_cell(dir, spec)? {
+        return Ok(CellOutcome::Found(r));
+    }
+    let lock = CellLock::acquire(dir, spec)?;
+    compute_locked(dir, spec, lock)
 }
 
 /// Computes `spec` into `dir` under its cell lock: the finished result when there is one
 /// (`Some`), `None` when another process is computing it. A failure is noted beside the lock
 /// (for `pbrl sweep status`) and returned.
 pub fn compute_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
-    if let Some(r) = load_cell(dir, spec)? {
-        return Ok(Some(r));
-    }
-    let Some(_lock) = CellLock::try_acquire(dir, spec)? else {
-        return Ok(None);
-    };
+    Ok(try_compute_cell(dir, spec)?.into_result())
+}
+
+/// The cell's computation once its lock is held (`_lock` is released on return).
+fn compute_locked(dir: &Path, spec: &CellSpec, _lock: CellLock) -> Result<CellOutcome> {
     // Finished by another process between the check and the lock.
     if let Some(r) = load_cell(dir, spec)? {
-        return Ok(Some(r));
+        return Ok(CellOutcome::Found(r));
     }
     let note = error_path(dir, spec);
     match run_cell(spec, Some(&cell_dir(dir, spec))) {
@@ -165,7 +219,7 @@ pub fn compute_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
                 Err(source) => return Err(Error::Io { path: note, source }),
             }
-            Ok(Some(r))
+            Ok(CellOutcome::Computed(r))
         }
         Err(e) => {
             // The note is best effort: the error itself is what the caller reports.
@@ -175,8 +229,8 @@ pub fn compute_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
     }
 }
 
-/// Computes cell `index` of `dir`'s list, as one task of a job array does: the directory
-/// held shared (a local sweep on it is refused, other tasks are not), the cell exclusively.
+/// Computes cell `index` of `dir`'s list, as one task of a job array does: under the cell's
+/// lock, or not at all when another process (a task or a local sweep) holds it.
 pub fn compute_listed_cell(dir: &Path, index: usize) -> Result<Option<CellResult>> {
     let cells = read_cells(dir)?;
     let spec = cells.get(index).ok_or_else(|| Error::Config {
@@ -189,7 +243,6 @@ pub fn compute_listed_cell(dir: &Path, index: usize) -> Result<Option<CellResult
             cells.len()
         ),
     })?;
-    let _dir_lock = SweepLock::acquire_shared(dir)?;
     compute_cell(dir, spec)
 }
 
@@ -299,11 +352,31 @@ mod tests {
         assert_eq!(cell_states(dir.path()).unwrap()[1].1, CellState::Missing);
         // Finished is finished: computing again returns the kept result.
         assert_eq!(compute_cell(dir.path(), &spec(0)).unwrap().unwrap(), r);
-        // A local sweep is refused while a task holds the directory shared.
-        let shared = SweepLock::acquire_shared(dir.path()).unwrap();
-        assert!(SweepLock::acquire(dir.path()).is_err());
-        assert!(SweepLock::acquire_shared(dir.path()).is_ok());
-        drop(shared);
-        assert!(SweepLock::acquire(dir.path()).is_ok());
+        assert_eq!(
+            try_compute_cell(dir.path(), &spec(0)).unwrap(),
+            CellOutcome::Found(r.clone())
+        );
+        // A waiter on a held cell blocks while the holder works; when the holder lets go
+        // without a result (it died), the waiter computes the cell itself.
+        let held = CellLock::try_acquire(dir.path(), &spec(1))
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            try_compute_cell(dir.path(), &spec(1)).unwrap(),
+            CellOutcome::Busy
+        );
+        std::thread::scope(|s| {
+            let waiter = s.spawn(|| wait_for_cell(dir.path(), &spec(1)).unwrap());
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            assert!(!waiter.is_finished(), "the waiter waits for the lock");
+            drop(held);
+            let outcome = waiter.join().unwrap();
+            assert!(matches!(outcome, CellOutcome::Computed(ref c) if c.spec == spec(1)));
+        });
+        // Once finished, waiting returns the kept result at once.
+        assert!(matches!(
+            wait_for_cell(dir.path(), &spec(1)).unwrap(),
+            CellOutcome::Found(_)
+        ));
     }
 }

@@ -39,14 +39,6 @@ pub enum Error {
     /// A worker thread panicked (a bug, reported rather than propagated as a panic).
     #[error("worker thread failed: {0}")]
     Worker(String),
-    /// Another sweep holds the results directory.
-    #[error("{}: another sweep is writing to this directory (it holds {}); wait for it to finish or use another --out", dir.display(), lock.display())]
-    Busy {
-        /// The results directory.
-        dir: std::path::PathBuf,
-        /// Its lock file.
-        lock: std::path::PathBuf,
-    },
 }
 
 /// Result alias of the `oprl-baselines` crate.

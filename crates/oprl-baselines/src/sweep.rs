@@ -9,6 +9,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::cell::{CellResult, CellSpec};
+use crate::cells::CellOutcome;
 use crate::error::{Error, Result};
 use crate::method::MethodConfig;
 use crate::scale::{Scale, SettingsOverride};
@@ -61,6 +62,9 @@ pub struct Progress {
     pub total: usize,
     /// Cells computed by this call so far.
     pub computed: usize,
+    /// Cells found finished by another process sharing the directory (after waiting for
+    /// it, or between this call's start and its turn).
+    pub elsewhere: usize,
     /// Estimated seconds left.
     pub eta_seconds: f64,
 }
@@ -100,113 +104,75 @@ pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
     Ok(Some(r))
 }
 
-/// The lock file of a results directory.
-pub const LOCK_FILE: &str = ".sweep.lock";
-
-/// An OS advisory lock (`flock`) on a results directory, held while a sweep writes to it and
-/// released when dropped or when the process dies, so two sweeps never compute the same
-/// cells side by side.
-#[derive(Debug)]
-pub struct SweepLock {
-    _file: std::fs::File,
-}
-
-impl SweepLock {
-    /// Creates `dir` if needed and takes its lock exclusively (a local sweep), or fails at
-    /// once with [`Error::Busy`].
-    pub fn acquire(dir: &Path) -> Result<SweepLock> {
-        Self::take(dir, false)
-    }
-
-    /// Takes the lock shared (one cell task of a job array: other tasks may hold it too, a
-    /// local sweep may not), or fails at once with [`Error::Busy`].
-    pub fn acquire_shared(dir: &Path) -> Result<SweepLock> {
-        Self::take(dir, true)
-    }
-
-    fn take(dir: &Path, shared: bool) -> Result<SweepLock> {
-        let lock = dir.join(LOCK_FILE);
-        let file = crate::cells::open_lock(&lock)?;
-        let taken = if shared {
-            file.try_lock_shared()
-        } else {
-            file.try_lock()
-        };
-        match taken {
-            Ok(()) => Ok(SweepLock { _file: file }),
-            Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy {
-                dir: dir.to_path_buf(),
-                lock,
-            }),
-            Err(std::fs::TryLockError::Error(source)) => Err(Error::Io { path: lock, source }),
-        }
-    }
-}
-
 /// Runs every unfinished cell of `spec` under `dir` on `workers` threads (0: one per core)
-/// and returns all results in cell order. Holds the directory's [`SweepLock`] throughout.
+/// and returns all results in cell order.
+///
+/// Other writers may share `dir` (another local sweep, on this machine or another one over a
+/// shared filesystem, or the tasks of a job array): a cell is computed by whoever takes its
+/// lock first. Cells another process holds are skipped in a first pass and waited for in a
+/// second, which computes any whose holder died before finishing.
 pub fn run_sweep(
     spec: &SweepSpec,
     dir: &Path,
     workers: usize,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Vec<CellResult>> {
-    let _lock = SweepLock::acquire(dir)?;
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let cells = spec.cells();
     crate::cells::register_cells(dir, &cells)?;
     let total = cells.len();
-    let mut done_before = 0;
+    let mut before = Vec::with_capacity(total);
     for c in &cells {
-        if load_cell(dir, c)?.is_some() {
-            done_before += 1;
-        }
+        before.push(load_cell(dir, c)?);
     }
+    let done_before = before.iter().filter(|r| r.is_some()).count();
     let start = Instant::now();
     let done = AtomicUsize::new(done_before);
     let computed = AtomicUsize::new(0);
-    parallel_map(total, workers, |i| {
-        let c = &cells[i];
-        if let Some(r) = load_cell(dir, c)? {
-            return Ok(r);
-        }
-        // Under the directory's exclusive lock no other process computes a cell here.
-        let r = crate::cells::compute_cell(dir, c)?.ok_or_else(|| Error::Busy {
-            dir: dir.to_path_buf(),
-            lock: dir.join(crate::cells::LOCKS_DIR),
-        })?;
+    let elsewhere = AtomicUsize::new(0);
+    let settle = |outcome: CellOutcome| -> Option<CellResult> {
+        let (r, here) = match outcome {
+            CellOutcome::Computed(r) => (r, true),
+            CellOutcome::Found(r) => (r, false),
+            CellOutcome::Busy => return None,
+        };
+        let n = if here {
+            computed.fetch_add(1, Ordering::SeqCst) + 1
+        } else {
+            elsewhere.fetch_add(1, Ordering::SeqCst);
+            computed.load(Ordering::SeqCst)
+        };
         let d = done.fetch_add(1, Ordering::SeqCst) + 1;
-        let n = computed.fetch_add(1, Ordering::SeqCst) + 1;
-        let per = start.elapsed().as_secs_f64() / n as f64;
+        let per = start.elapsed().as_secs_f64() / n.max(1) as f64;
         progress(Progress {
             done: d,
             total,
             computed: n,
+            elsewhere: elsewhere.load(Ordering::SeqCst),
             eta_seconds: per * (total - d) as f64,
         });
-        Ok(r)
-    })
-}
-
-#[cfg(test)]
-mod lock_tests {
-    use super::*;
-
-    #[test]
-    fn a_second_sweep_on_one_directory_is_refused_until_the_first_ends() {
-        let dir = tempfile::tempdir().unwrap();
-        let out = dir.path().join("results");
-        let first = SweepLock::acquire(&out).unwrap();
-        let err = SweepLock::acquire(&out).unwrap_err().to_string();
-        assert!(
-            err.contains("another sweep") && err.contains(LOCK_FILE),
-            "{err}"
-        );
-        drop(first);
-        assert!(
-            SweepLock::acquire(&out).is_ok(),
-            "released when the first ends"
-        );
+        Some(r)
+    };
+    let first = parallel_map(total, workers, |i| match &before[i] {
+        Some(r) => Ok(Some(r.clone())),
+        None => Ok(settle(crate::cells::try_compute_cell(dir, &cells[i])?)),
+    })?;
+    let waiting: Vec<usize> = (0..total).filter(|&i| first[i].is_none()).collect();
+    let second = parallel_map(waiting.len(), workers, |k| {
+        let outcome = crate::cells::wait_for_cell(dir, &cells[waiting[k]])?;
+        settle(outcome).ok_or_else(|| Error::Worker("a waited-for cell stayed busy".into()))
+    })?;
+    let mut results = first;
+    for (i, r) in waiting.into_iter().zip(second) {
+        results[i] = Some(r);
     }
+    results
+        .into_iter()
+        .map(|r| r.ok_or_else(|| Error::Worker("a cell finished without a result".into())))
+        .collect()
 }
 
 /// Mean, standard deviation and count of the scores of one method on one task.

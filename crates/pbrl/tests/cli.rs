@@ -402,7 +402,7 @@ fn an_os_error_is_reported_once() {
 }
 
 #[test]
-fn a_second_sweep_on_a_busy_directory_is_refused_and_loses_nothing() {
+fn two_sweeps_share_one_directory_and_compute_each_cell_once() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("sweep");
     let args = [
@@ -420,13 +420,16 @@ fn a_second_sweep_on_a_busy_directory_is_refused_and_loses_nothing() {
         "--out",
         out.to_str().unwrap(),
     ];
-    let first = Command::new(env!("CARGO_BIN_EXE_pbrl"))
-        .args(args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // The cell list is written once the first sweep holds the directory.
+    let spawn = || {
+        Command::new(env!("CARGO_BIN_EXE_pbrl"))
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let first = spawn();
+    // The cell list is written once the first sweep has started.
     let start = std::time::Instant::now();
     while !out.join("cells.json").exists() {
         assert!(
@@ -435,22 +438,28 @@ fn a_second_sweep_on_a_busy_directory_is_refused_and_loses_nothing() {
         );
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
-    let second = pbrl(&args);
-    let err = String::from_utf8_lossy(&second.stderr);
-    assert!(
-        !second.status.success() && err.contains("another sweep"),
-        "{err}"
+    let second = spawn();
+    let (first, second) = (
+        first.wait_with_output().unwrap(),
+        second.wait_with_output().unwrap(),
     );
-    let first = first.wait_with_output().unwrap();
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
-    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
-    // Afterwards the same sweep finds every cell done and prints the same scores.
-    let again = pbrl(&args);
-    assert!(again.status.success());
+    let computed_here = |o: &std::process::Output| -> usize {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        let line = err
+            .lines()
+            .find(|l| l.contains("cells computed here"))
+            .unwrap_or_else(|| panic!("no summary line in {err}"));
+        line.split(": ")
+            .nth(1)
+            .and_then(|rest| rest.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no count in {line:?}"))
+    };
+    // Together they computed each of the 12 cells once, whoever took it first.
+    assert_eq!(computed_here(&first) + computed_here(&second), 12);
+    assert_eq!(std::fs::read_dir(out.join("cells")).unwrap().count(), 12);
+    // Both print the same table, and so does the same sweep run again over the finished cells.
     let scores = |t: &str| -> Vec<String> {
         t.lines()
             .filter(|l| l.starts_with("| pt |") || l.starts_with("| true-reward |"))
@@ -458,7 +467,10 @@ fn a_second_sweep_on_a_busy_directory_is_refused_and_loses_nothing() {
             .map(|l| l.rsplit_once(" | ").map_or(l, |(a, _)| a).to_string())
             .collect()
     };
-    let again_table = std::fs::read_to_string(out.join("table.md")).unwrap();
-    assert_eq!(scores(&table), scores(&again_table));
-    assert_eq!(std::fs::read_dir(out.join("cells")).unwrap().count(), 12);
+    let stdout = |o: &std::process::Output| String::from_utf8_lossy(&o.stdout).into_owned();
+    assert_eq!(scores(&stdout(&first)), scores(&stdout(&second)));
+    assert_eq!(scores(&stdout(&first)).len(), 2);
+    let again = pbrl(&args);
+    assert_eq!(computed_here(&again), 0);
+    assert_eq!(scores(&stdout(&first)), scores(&stdout(&again)));
 }

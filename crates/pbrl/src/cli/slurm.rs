@@ -372,8 +372,6 @@ pub(super) fn submit_sweep(
     opts: &SlurmArgs,
 ) -> anyhow::Result<()> {
     let opts = opts.resolved()?;
-    // A local sweep on this directory is refused (it holds the lock exclusively).
-    let _shared = oprl_baselines::SweepLock::acquire_shared(dir)?;
     let indices = cells::register_cells(dir, cells)?;
     let todo = to_submit(dir, &indices)?;
     if todo.is_empty() {
@@ -424,7 +422,6 @@ pub(super) fn sweep_command(cmd: &SweepCommand) -> anyhow::Result<()> {
             })?;
             let opts: SlurmArgs = serde_json::from_str(&text)
                 .with_context(|| format!("{}: not a Slurm options file", path.display()))?;
-            let _shared = oprl_baselines::SweepLock::acquire_shared(dir)?;
             let all: Vec<usize> = (0..cells::read_cells(dir)?.len()).collect();
             let todo = to_submit(dir, &all)?;
             if todo.is_empty() {

@@ -2,6 +2,7 @@
 //! tasks × seeds into a resumable results directory.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -281,13 +282,21 @@ pub(super) fn sweep(
         },
         out.display()
     );
+    let (computed, elsewhere) = (AtomicUsize::new(0), AtomicUsize::new(0));
     let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
+        computed.fetch_max(p.computed, Ordering::SeqCst);
+        elsewhere.fetch_max(p.elsewhere, Ordering::SeqCst);
         note!(
-            "  [{}/{}] {:.0}s elapsed, about {:.0}s left",
+            "  [{}/{}] {:.0}s elapsed, about {:.0}s left{}",
             p.done,
             p.total,
             started.elapsed().as_secs_f64(),
-            p.eta_seconds
+            p.eta_seconds,
+            if p.elsewhere > 0 {
+                format!(" ({} finished by another process)", p.elsewhere)
+            } else {
+                String::new()
+            }
         );
     })?;
     let table = format!(
@@ -303,8 +312,12 @@ pub(super) fn sweep(
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
     say!("{table}");
     note!(
-        "done in {:.0}s; table in {}",
+        "done in {:.0}s: {} cells computed here, {} by another process sharing the directory, \
+         {} finished before; table in {}",
         started.elapsed().as_secs_f64(),
+        computed.load(Ordering::SeqCst),
+        elsewhere.load(Ordering::SeqCst),
+        results.len() - computed.load(Ordering::SeqCst) - elsewhere.load(Ordering::SeqCst),
         out.join("table.md").display()
     );
     Ok(())
