@@ -84,6 +84,61 @@ fn a_scripted_push_episode_succeeds_and_a_killed_simulator_is_restarted() {
     assert!(err.contains("no-such-task-v3"), "{err}");
 }
 
+/// Every task the paper's tables name has a scripted expert that answers over the bridge
+/// and acts in its environment (door-close-v3's policy once failed here: it changes its
+/// observation in place, and the request's buffer was read-only).
+#[test]
+fn every_table_task_has_a_working_scripted_expert() {
+    let Some(py) = python() else { return };
+    let tasks = &oprl_baselines::TABLE_3_TASKS;
+    let half = tasks.len().div_ceil(2);
+    let failures: Vec<String> = std::thread::scope(|scope| {
+        let workers: Vec<_> = tasks
+            .chunks(half)
+            .map(|chunk| {
+                let py = &py;
+                scope.spawn(move || {
+                    let mut failures = Vec::new();
+                    for &task in chunk {
+                        if let Err(e) = expert_steps(task, py, 3) {
+                            failures.push(format!("{task}: {e}"));
+                        }
+                    }
+                    failures
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap())
+            .collect()
+    });
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A few steps of `task`'s scripted expert from a reset: each action of the task's width and
+/// finite, each step taken.
+fn expert_steps(task: &str, py: &std::path::Path, steps: usize) -> Result<(), String> {
+    let mut env = SimEnv::metaworld(task, 0, py).map_err(|e| e.to_string())?;
+    let act_dim = env.spec().act_dim;
+    let mut obs = env.reset(0).map_err(|e| e.to_string())?;
+    for t in 0..steps {
+        let a = env
+            .expert_action(&obs)
+            .map_err(|e| format!("step {t}: {e}"))?;
+        if a.len() != act_dim || !a.iter().all(|x| x.is_finite()) {
+            return Err(format!(
+                "step {t}: action {a:?}, expected {act_dim} finite values"
+            ));
+        }
+        obs = env
+            .step(&a)
+            .map_err(|e| format!("step {t}: {e}"))?
+            .observation;
+    }
+    Ok(())
+}
+
 #[test]
 fn generated_metaworld_data_is_seeded_and_reads_back_identically() {
     let Some(py) = python() else { return };

@@ -125,7 +125,10 @@ class MetaWorld:
         return step_all(self.envs, actions)
 
     def expert(self, obs):
-        return np.stack([np.asarray(self.policy.get_action(o), np.float32) for o in obs])
+        # Each policy gets a writable copy: some change their observation in place
+        # (door-close's adds an offset to the door position it parses out of it), and the
+        # request's buffer is read-only.
+        return np.stack([np.asarray(self.policy.get_action(np.array(o)), np.float32) for o in obs])
 
 
 def obs_keys(obs):
@@ -205,7 +208,8 @@ def main():
                 seeds = np.frombuffer(payload, dtype="<u8")
                 reply(0, sim.reset(seeds).astype("<f4").tobytes())
             elif op == 3:
-                acts = np.frombuffer(payload, dtype="<f4").reshape(len(sim.envs), -1)
+                # A writable copy: an environment may clip its action in place.
+                acts = np.frombuffer(payload, dtype="<f4").reshape(len(sim.envs), -1).copy()
                 parts = sim.step(acts)
                 reply(0, b"".join(p.astype(p.dtype.newbyteorder("<")).tobytes() for p in parts))
             elif op == 4:
