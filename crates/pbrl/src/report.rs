@@ -308,7 +308,7 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     let fewest = summary.iter().map(|s| s.seeds).min().unwrap_or(0);
     // A partly computed sweep: say so in the header and mark every entry of fewer seeds.
     let over = if fewest == seeds {
-        format!("{seeds} seeds")
+        format!("{seeds} seed{}", if seeds == 1 { "" } else { "s" })
     } else {
         format!("{fewest}–{seeds} seeds (entries of fewer than {seeds} marked [n = …])")
     };
@@ -959,6 +959,8 @@ mod tests {
             full.contains("over 2 seeds") && !full.contains("[n ="),
             "{full}"
         );
+        let one = score_table(&results[2..], "cpu");
+        assert!(one.contains("over 1 seed,"), "{one}");
     }
 
     #[test]
