@@ -6,8 +6,9 @@
 #   scripts/commit-cells.sh "Maze Fig. 9 (L200): PT seed 4" book/data/maze-fig9-L200 [DIR…]
 #
 # Stages every cell folder of the DIRs that has a result.json (cells in flight have none and
-# stay out), the DIRs' cells.json and table.md, regenerates every page with a report block
-# (`pbrl report --update`, built from this checkout), repeats while a cell finished meanwhile,
+# stay out), the DIRs' cells.json and table.md (rewritten from every finished cell),
+# regenerates every page with a report block (`pbrl report --update`, built from this
+# checkout), repeats while a cell finished meanwhile,
 # and commits. Run it from anywhere inside the repository.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -26,6 +27,9 @@ for _ in 1 2 3 4; do
     for cell in "$dir"/cells/*/; do
       if [ -f "$cell/result.json" ]; then git add "$cell"; fi
     done
+    # The directory's table from every finished cell (what a sweep of this checkout writes at
+    # its end; a running sweep's older binary may have written another).
+    target/debug/pbrl report --dir "$dir" > "$dir/table.md.tmp" && mv "$dir/table.md.tmp" "$dir/table.md"
     for f in cells.json table.md; do
       if [ -f "$dir/$f" ]; then git add "$dir/$f"; fi
     done

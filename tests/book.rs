@@ -137,3 +137,76 @@ fn every_relative_link_resolves_and_every_page_is_in_the_summary() {
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
 }
+
+/// The `.rs` files under `dir`, skipping build outputs.
+fn rust_sources(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).expect("a readable source folder") {
+        let path = entry.expect("directory entry").path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if path.is_dir() {
+            if name != "target" && !name.starts_with('.') {
+                rust_sources(&path, out);
+            }
+        } else if name.ends_with(".rs") {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn every_test_the_reliability_page_names_exists_and_its_table_is_whole() {
+    // The page promises behaviour and names the test that holds each promise; a renamed or
+    // deleted test would leave a promise nothing holds.
+    let page = book_src().join("reliability.md");
+    let text = std::fs::read_to_string(&page).expect("reliability.md is readable");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut files = Vec::new();
+    for dir in ["crates", "tests"] {
+        rust_sources(&root.join(dir), &mut files);
+    }
+    let sources: Vec<String> = files
+        .iter()
+        .map(|f| std::fs::read_to_string(f).expect("a readable source file"))
+        .collect();
+    let rows: Vec<(usize, &str)> = text
+        .lines()
+        .enumerate()
+        .skip_while(|(_, l)| !l.starts_with("| promise |"))
+        .take_while(|(_, l)| l.starts_with('|'))
+        .collect();
+    assert!(
+        rows.len() > 10,
+        "reliability.md: the promise table is cut short"
+    );
+    let (last, _) = rows[rows.len() - 1];
+    let after = text.lines().skip(last + 1).find(|l| !l.trim().is_empty());
+    assert!(
+        !after.is_some_and(|l| l.starts_with('|')),
+        "reliability.md line {}: a blank line splits the promise table in two",
+        last + 2
+    );
+    let mut named = 0;
+    for (n, row) in rows.iter().skip(2) {
+        let held_by = row.rsplit('|').nth(1).expect("a two-column row");
+        for name in held_by.split('`').skip(1).step_by(2) {
+            let is_test_name = name.contains('_')
+                && name
+                    .chars()
+                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
+            if !is_test_name {
+                continue;
+            }
+            named += 1;
+            let def = format!("fn {name}(");
+            assert!(
+                sources.iter().any(|s| s.contains(&def)),
+                "reliability.md line {}: no test `{name}` in the workspace",
+                n + 1
+            );
+        }
+    }
+    assert!(
+        named > 20,
+        "only {named} test names found in the promise table"
+    );
+}

@@ -474,3 +474,37 @@ fn two_sweeps_share_one_directory_and_compute_each_cell_once() {
     assert_eq!(computed_here(&again), 0);
     assert_eq!(scores(&stdout(&first)), scores(&stdout(&again)));
 }
+
+#[test]
+fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table() {
+    // A directory grows over several invocations (one method, then another); its table.md is
+    // the directory's, exactly what `pbrl report --dir` prints, not the last invocation's.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().to_str().unwrap();
+    for method in ["true-reward", "pt"] {
+        let o = pbrl(&[
+            "ablate",
+            "--scale",
+            "tiny",
+            "--tasks",
+            "maze-umaze",
+            "--seeds",
+            "1",
+            "--methods",
+            method,
+            "--workers",
+            "1",
+            "--out",
+            out,
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let table = std::fs::read_to_string(tmp.path().join("table.md")).unwrap();
+    assert!(
+        table.contains("| pt |") && table.contains("| true-reward |"),
+        "{table}"
+    );
+    let report = pbrl(&["report", "--dir", out]);
+    assert!(report.status.success());
+    assert_eq!(String::from_utf8_lossy(&report.stdout), table);
+}

@@ -299,21 +299,17 @@ pub(super) fn sweep(
             }
         );
     })?;
-    let table = format!(
-        "{}\n{}{}",
-        report::score_table(&results, &report::scale_label(&results)),
-        report::aggregate_table(&results),
-        report::selection_table(&results)
-            .map(|t| format!("\n{t}"))
-            .unwrap_or_default()
-    );
+    // The directory's table, not this invocation's: a sweep resumed with other methods, tasks
+    // or seeds (or sharing the directory with another process) keeps every finished cell in
+    // it, exactly as `pbrl report --dir <out>` prints it.
+    let table = report::markdown_report(&report::load_reported(std::slice::from_ref(&out))?);
     // Atomically: a kill mid-write leaves the previous table, never an empty one.
     datasets::write_atomic(&out.join("table.md"), table.as_bytes())
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
-    say!("{table}");
+    say!("{}", table.trim_end());
     note!(
         "done in {:.0}s: {} cells computed here, {} by another process sharing the directory, \
-         {} finished before; table in {}",
+         {} finished before; the table of every finished cell in the directory in {}",
         started.elapsed().as_secs_f64(),
         computed.load(Ordering::SeqCst),
         elsewhere.load(Ordering::SeqCst),
