@@ -11,7 +11,8 @@
 //! ```
 //!
 //! A marker may also name `--svg FILE`: the block's plot (`pbrl report --svg`), which the
-//! page shows with an image link of its own outside the block.
+//! page shows with an image link of its own outside the block, and `--methods A,B` /
+//! `--tasks X,Y`: only those cells of its directories (a figure sharing another's cells).
 //!
 //! `pbrl report --update PAGE` rewrites every block (and plot) from the cells it names
 //! (paths relative to the current directory, the workspace root for the book), and the
@@ -36,6 +37,8 @@ pub struct ReportBlock {
     pub dirs: Vec<PathBuf>,
     /// The `--svg` argument: where the block's plot is kept.
     pub svg: Option<PathBuf>,
+    /// The `--methods` and `--tasks` arguments: which of the directories' cells it reports.
+    pub select: report::Selection,
     /// Line index (0-based) of the start marker.
     pub start: usize,
     /// Line index of the end marker.
@@ -70,13 +73,17 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
         let words: Vec<&str> = args.split_whitespace().collect();
         let mut dirs = Vec::new();
         let mut svg = None;
+        let mut select = report::Selection::all();
+        let names = |list: &str| list.split(',').map(str::to_string).collect::<Vec<_>>();
         for pair in words.chunks(2) {
             match pair {
                 ["--dir", d] => dirs.push(PathBuf::from(d)),
                 ["--svg", f] if svg.is_none() => svg = Some(PathBuf::from(f)),
+                ["--methods", m] if select.methods.is_empty() => select.methods = names(m),
+                ["--tasks", t] if select.tasks.is_empty() => select.tasks = names(t),
                 _ => anyhow::bail!(
                     "{}:{}: a report marker takes `--dir DIR` (repeatable) and at most one \
-                     `--svg FILE`, found `{}`",
+                     each of `--svg FILE`, `--methods A,B` and `--tasks X,Y`, found `{}`",
                     page.display(),
                     i + 1,
                     pair.join(" ")
@@ -102,6 +109,7 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
         blocks.push(ReportBlock {
             dirs,
             svg,
+            select,
             start: i,
             end,
         });
@@ -145,7 +153,7 @@ pub fn update_page_where(
             out.push('\n');
         }
         let dirs: Vec<PathBuf> = b.dirs.iter().map(|d| root.join(d)).collect();
-        let results = report::load_reported_where(&dirs, keep)
+        let results = report::load_reported_where(&dirs, &b.select, keep)
             .with_context(|| format!("{}:{}: the report block", page.display(), b.start + 1))?;
         if let Some(svg) = &b.svg {
             let plot = report::results_svg(&results).with_context(|| {
@@ -182,14 +190,18 @@ mod tests {
 
     #[test]
     fn blocks_are_found_with_their_directories_and_plot() {
-        let text = "# T\n<!-- pbrl report --dir a --dir b/c --svg p.svg -->\nold\n\
-                    <!-- end pbrl report -->\ntail\n";
+        let text = "# T\n<!-- pbrl report --dir a --dir b/c --svg p.svg --methods pt,oprl \
+                    --tasks push-v3 -->\nold\n<!-- end pbrl report -->\ntail\n";
         let blocks = report_blocks(page(), text).unwrap();
         assert_eq!(
             blocks,
             [ReportBlock {
                 dirs: vec!["a".into(), "b/c".into()],
                 svg: Some("p.svg".into()),
+                select: report::Selection {
+                    methods: vec!["pt".into(), "oprl".into()],
+                    tasks: vec!["push-v3".into()],
+                },
                 start: 1,
                 end: 3
             }]
@@ -212,7 +224,7 @@ mod tests {
         assert!(err(&format!(
             "<!-- pbrl report --dir a --svg x.svg --svg y.svg -->\n{end}"
         ))
-        .contains("at most one `--svg FILE`, found `--svg y.svg`"));
+        .contains("`--svg FILE`, `--methods A,B` and `--tasks X,Y`, found `--svg y.svg`"));
         assert!(err(&format!("<!-- pbrl report -->\n{end}")).contains("at least one"));
         assert!(err(&format!("a\nb\n{end}")).contains("page.md:3:"));
         assert!(err("<!-- pbrl report --dir a\n").contains("one line ending in `-->`"));

@@ -237,16 +237,79 @@ pub fn load_results_where(
     Ok(out)
 }
 
+/// Which cells of the reported directories a report keeps: those of the named methods (every
+/// budget of each: `pt` keeps `pt-q5` and `pt-q20` too) and tasks; an empty list keeps all.
+/// A figure that shares cells with another (Fig. 4's 10-query column is Fig. 3's cells)
+/// reports both directories with the methods it shows.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Selection {
+    /// Method names (a cell's `method.name`), in no particular order.
+    pub methods: Vec<String>,
+    /// Task names (`push-v3`, `maze-medium`).
+    pub tasks: Vec<String>,
+}
+
+impl Selection {
+    /// Every cell.
+    pub fn all() -> Self {
+        Self::default()
+    }
+
+    /// The cells of `results` it keeps. A method or task it names that no cell has is an
+    /// error listing what the cells have (a typo would otherwise drop a row in silence).
+    pub fn apply(
+        &self,
+        results: Vec<oprl_baselines::CellResult>,
+        dirs: &[PathBuf],
+    ) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
+        let where_ = || {
+            dirs.iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let check = |what: &str, wanted: &[String], have: Vec<String>| -> anyhow::Result<()> {
+            if let Some(w) = wanted.iter().find(|w| !have.contains(w)) {
+                let mut have = have;
+                have.sort();
+                have.dedup();
+                anyhow::bail!(
+                    "--{what}: no cell of `{w}` under {} (its cells have: {})",
+                    where_(),
+                    have.join(", ")
+                );
+            }
+            Ok(())
+        };
+        check(
+            "methods",
+            &self.methods,
+            results.iter().map(|r| r.spec.method.name.clone()).collect(),
+        )?;
+        check(
+            "tasks",
+            &self.tasks,
+            results.iter().map(|r| r.spec.task.name()).collect(),
+        )?;
+        Ok(results
+            .into_iter()
+            .filter(|r| self.methods.is_empty() || self.methods.contains(&r.spec.method.name))
+            .filter(|r| self.tasks.is_empty() || self.tasks.contains(&r.spec.task.name()))
+            .collect())
+    }
+}
+
 /// The finished cells of every directory in `dirs`, a method whose cells ran at different
 /// settings split into a row per setting ([`split_rows_by_settings`]): what `pbrl report`
 /// reports. A directory without a finished cell is an error naming it.
 pub fn load_reported(dirs: &[PathBuf]) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
-    load_reported_where(dirs, &|_| true)
+    load_reported_where(dirs, &Selection::all(), &|_| true)
 }
 
-/// [`load_reported`] of the cells whose `result.json` path `keep` accepts.
+/// [`load_reported`] of the cells `select` keeps whose `result.json` path `keep` accepts.
 pub fn load_reported_where(
     dirs: &[PathBuf],
+    select: &Selection,
     keep: &dyn Fn(&Path) -> bool,
 ) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
     let mut results = Vec::new();
@@ -259,6 +322,7 @@ pub fn load_reported_where(
         );
         results.extend(found);
     }
+    let mut results = select.apply(results, dirs)?;
     split_rows_by_settings(&mut results);
     Ok(results)
 }

@@ -476,7 +476,8 @@ fn two_sweeps_share_one_directory_and_compute_each_cell_once() {
 }
 
 #[test]
-fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table() {
+fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table_and_a_report_selects()
+{
     // A directory grows over several invocations (one method, then another); its table.md is
     // the directory's, exactly what `pbrl report --dir` prints, not the last invocation's.
     let tmp = tempfile::tempdir().unwrap();
@@ -507,4 +508,31 @@ fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table() {
     let report = pbrl(&["report", "--dir", out]);
     assert!(report.status.success());
     assert_eq!(String::from_utf8_lossy(&report.stdout), table);
+    // A report of some of the cells (a figure sharing another's): only the methods named ...
+    let some = pbrl(&[
+        "report",
+        "--dir",
+        out,
+        "--methods",
+        "pt",
+        "--tasks",
+        "maze-umaze",
+    ]);
+    assert!(some.status.success());
+    let some = String::from_utf8_lossy(&some.stdout);
+    assert!(
+        some.contains("| pt |") && !some.contains("| true-reward |"),
+        "{some}"
+    );
+    // ... and a name no cell has is an error naming what the cells have, not an empty row.
+    let typo = pbrl(&["report", "--dir", out, "--methods", "pt,ppt"]);
+    let err = String::from_utf8_lossy(&typo.stderr);
+    assert!(!typo.status.success());
+    assert!(
+        err.contains("--methods: no cell of `ppt`") && err.contains("have: pt, true-reward"),
+        "{err}"
+    );
+    let typo = pbrl(&["report", "--dir", out, "--tasks", "maze-large"]);
+    let err = String::from_utf8_lossy(&typo.stderr);
+    assert!(err.contains("--tasks: no cell of `maze-large`"), "{err}");
 }

@@ -149,10 +149,22 @@ pub enum Command {
         /// when the results sweep the budget, else the learning curves (Fig. 3 style).
         #[arg(long)]
         svg: Option<PathBuf>,
+        /// Only these methods (comma-separated names, every budget of each: `pt` keeps
+        /// `pt-q5`); a name no cell has is an error listing the names the cells have.
+        #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+        methods: Vec<String>,
+        /// Only these tasks (comma-separated), as `--methods`.
+        #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+        tasks: Vec<String>,
         /// Rewrite the report blocks of these book pages from the cells they name instead
         /// (a block: `<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`, DIR
-        /// relative to the current directory); repeatable.
-        #[arg(long, value_name = "PAGE", conflicts_with_all = ["dir", "format", "svg"])]
+        /// relative to the current directory; a marker may name `--svg`, `--methods` and
+        /// `--tasks` too); repeatable.
+        #[arg(
+            long,
+            value_name = "PAGE",
+            conflicts_with_all = ["dir", "format", "svg", "methods", "tasks"]
+        )]
         update: Vec<PathBuf>,
     },
     /// The didactic chain MDP (Appendix E): weighted vs unweighted random queries.
@@ -269,10 +281,16 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             dir,
             format,
             svg,
+            methods,
+            tasks,
             update,
         } => {
             if update.is_empty() {
-                reporting::report(dir, *format, svg.as_deref())
+                let select = crate::report::Selection {
+                    methods: methods.clone(),
+                    tasks: tasks.clone(),
+                };
+                reporting::report(dir, &select, *format, svg.as_deref())
             } else {
                 reporting::update_pages(update)
             }

@@ -16,13 +16,15 @@ pub enum ReportFormat {
     Latex,
 }
 
-/// Prints the tables of `dirs` in `format`; with `svg`, writes the plot there too.
+/// Prints the tables of the cells of `dirs` that `select` keeps in `format`; with `svg`,
+/// writes the plot there too.
 pub(super) fn report(
     dirs: &[PathBuf],
+    select: &report::Selection,
     format: ReportFormat,
     svg: Option<&Path>,
 ) -> anyhow::Result<()> {
-    let results = report::load_reported(dirs)?;
+    let results = report::load_reported_where(dirs, select, &|_| true)?;
     let dir = dirs
         .iter()
         .map(|d| d.display().to_string())
