@@ -18,6 +18,21 @@ fn pt_tiny(args: &[&str]) -> std::process::Output {
     pbrl(&all)
 }
 
+/// The arguments of `pbrl ablate --scale tiny --tasks maze-umaze --seeds SEEDS --methods
+/// METHODS --out OUT`.
+fn ablate_tiny_args<'a>(methods: &'a str, seeds: &'a str, out: &'a str) -> Vec<&'a str> {
+    let mut all = vec!["ablate", "--scale", "tiny", "--tasks", "maze-umaze"];
+    all.extend_from_slice(&["--seeds", seeds, "--methods", methods, "--out", out]);
+    all
+}
+
+/// That sweep run, with `args` after.
+fn ablate_tiny(methods: &str, seeds: &str, out: &str, args: &[&str]) -> std::process::Output {
+    let mut all = ablate_tiny_args(methods, seeds, out);
+    all.extend_from_slice(args);
+    pbrl(&all)
+}
+
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
@@ -130,19 +145,7 @@ fn bad_flags_and_config_files_fail_with_a_clear_message() {
         "the files differ"
     );
     let methods = format!("{},{}", a.display(), b.display());
-    let o = pbrl(&[
-        "ablate",
-        "--scale",
-        "tiny",
-        "--tasks",
-        "maze-umaze",
-        "--seeds",
-        "1",
-        "--methods",
-        &methods,
-        "--out",
-        tmp.path().join("dup").to_str().unwrap(),
-    ]);
+    let o = ablate_tiny(&methods, "1", tmp.path().join("dup").to_str().unwrap(), &[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("both named `pt`") && err.contains("rename"),
@@ -405,24 +408,12 @@ fn an_os_error_is_reported_once() {
 fn two_sweeps_share_one_directory_and_compute_each_cell_once() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("sweep");
-    let args = [
-        "ablate",
-        "--scale",
-        "tiny",
-        "--tasks",
-        "maze-umaze",
-        "--seeds",
-        "6",
-        "--methods",
-        "pt,true-reward",
-        "--workers",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let out_text = out.to_str().unwrap();
+    let mut args = ablate_tiny_args("pt,true-reward", "6", out_text);
+    args.extend_from_slice(&["--workers", "1"]);
     let spawn = || {
         Command::new(env!("CARGO_BIN_EXE_pbrl"))
-            .args(args)
+            .args(&args)
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
             .spawn()
@@ -483,21 +474,7 @@ fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table_and
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().to_str().unwrap();
     for method in ["true-reward", "pt"] {
-        let o = pbrl(&[
-            "ablate",
-            "--scale",
-            "tiny",
-            "--tasks",
-            "maze-umaze",
-            "--seeds",
-            "1",
-            "--methods",
-            method,
-            "--workers",
-            "1",
-            "--out",
-            out,
-        ]);
+        let o = ablate_tiny(method, "1", out, &["--workers", "1"]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
     let table = std::fs::read_to_string(tmp.path().join("table.md")).unwrap();
