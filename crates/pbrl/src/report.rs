@@ -361,6 +361,16 @@ fn rows_and_columns(summary: &[oprl_baselines::ScoreSummary]) -> (Vec<String>, V
     (methods, tasks)
 }
 
+/// "N seeds", or for a partly computed sweep "a–b seeds (entries of fewer than b marked [n =
+/// …])": the tables that say it mark every entry of fewer seeds than the most.
+fn over_seeds(fewest: usize, most: usize) -> String {
+    if fewest == most {
+        format!("{most} seed{}", if most == 1 { "" } else { "s" })
+    } else {
+        format!("{fewest}–{most} seeds (entries of fewer than {most} marked [n = …])")
+    }
+}
+
 /// The comparison table: one row per method, one column per task, mean ± std over seeds,
 /// with the scale in the header and the wall time per cell; where the paper published the
 /// same row, its number follows in parentheses.
@@ -370,12 +380,7 @@ pub fn score_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     let mut out = String::new();
     let seeds = summary.iter().map(|s| s.seeds).max().unwrap_or(0);
     let fewest = summary.iter().map(|s| s.seeds).min().unwrap_or(0);
-    // A partly computed sweep: say so in the header and mark every entry of fewer seeds.
-    let over = if fewest == seeds {
-        format!("{seeds} seed{}", if seeds == 1 { "" } else { "s" })
-    } else {
-        format!("{fewest}–{seeds} seeds (entries of fewer than {seeds} marked [n = …])")
-    };
+    let over = over_seeds(fewest, seeds);
     let _ = writeln!(
         out,
         "Score (success rate x 100), mean ± std over {over}, scale `{scale}` (reduced steps and networks: not the paper's numbers)\n"
@@ -847,8 +852,16 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     if !sweeps_budgets(&by) {
         return None;
     }
-    let mut out =
-        String::from("Score against the number of queries (Fig. 4), mean ± std over seeds\n");
+    let counts = by
+        .iter()
+        .flat_map(|(_, m)| m.iter().flat_map(|(_, b)| b.iter().map(|(_, v)| v.len())));
+    let most = counts.clone().max().unwrap_or(0);
+    let fewest = counts.min().unwrap_or(0);
+    // Columns can differ in seeds (Fig. 4's 10-query column may be another figure's cells).
+    let mut out = format!(
+        "Score against the number of queries (Fig. 4), mean ± std over {}\n",
+        over_seeds(fewest, most)
+    );
     for (task, methods) in &by {
         let mut budgets: Vec<usize> = methods
             .iter()
@@ -871,7 +884,11 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
                 match b.iter().find(|x| x.0 == *q) {
                     Some((_, v)) => {
                         let (m, s, _) = mean_std_se(v);
-                        let _ = write!(out, " {m:.1} ± {s:.1} |");
+                        let _ = write!(out, " {m:.1} ± {s:.1}");
+                        if v.len() < most {
+                            let _ = write!(out, " [n = {}]", v.len());
+                        }
+                        out.push_str(" |");
                     }
                     None => out.push_str(" – |"),
                 }
@@ -1104,7 +1121,14 @@ mod tests {
             table.contains("| pt | 10.0 ± 0.0 | 30.0 ± 14.1 |"),
             "{table}"
         );
-        assert!(table.contains("| opride | – | 50.0 ± 0.0 |"), "{table}");
+        assert!(
+            table.contains("| opride | – | 50.0 ± 0.0 [n = 1] |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("mean ± std over 1–2 seeds (entries of fewer than 2 marked [n = …])"),
+            "{table}"
+        );
         assert!(!table.contains("true-reward"), "{table}");
         let svg = results_svg(&results).unwrap();
         assert!(
