@@ -814,7 +814,10 @@ fn slot<V: Default>(list: &mut Vec<(String, V)>, key: String) -> &mut V {
 }
 
 /// Scores grouped by task, then method (base name), then budget, in first-seen order.
-type ByBudget = Vec<(String, Vec<(String, Vec<(usize, Vec<f64>)>)>)>;
+type ByBudget = Vec<(String, Vec<MethodBudgets>)>;
+
+/// One method's scores per budget: (method, [(budget, scores)]).
+type MethodBudgets = (String, Vec<(usize, Vec<f64>)>);
 
 fn scores_by_budget(results: &[oprl_baselines::CellResult]) -> ByBudget {
     let mut out: ByBudget = Vec::new();
@@ -862,22 +865,27 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
         "Score against the number of queries (Fig. 4), mean ± std over {}\n",
         over_seeds(fewest, most)
     );
-    for (task, methods) in &by {
+    // The budgets of some methods, ascending; a table's header over them.
+    let budgets_of = |methods: &[&MethodBudgets]| -> Vec<usize> {
         let mut budgets: Vec<usize> = methods
             .iter()
             .flat_map(|(_, b)| b.iter().map(|x| x.0))
             .collect();
         budgets.sort_unstable();
         budgets.dedup();
-        let _ = write!(out, "\n{task}\n\n| method |");
-        for q in &budgets {
+        budgets
+    };
+    let header = |out: &mut String, budgets: &[usize]| {
+        out.push_str("| method |");
+        for q in budgets {
             let _ = write!(out, " {q} queries |");
         }
-        let _ = write!(out, "\n|---|");
-        for _ in &budgets {
-            out.push_str("---|");
-        }
-        out.push('\n');
+        let _ = write!(out, "\n|---|{}\n", "---|".repeat(budgets.len()));
+    };
+    for (task, methods) in &by {
+        let budgets = budgets_of(&methods.iter().collect::<Vec<_>>());
+        let _ = write!(out, "\n{task}\n\n");
+        header(&mut out, &budgets);
         for (method, b) in methods {
             let _ = write!(out, "| {method} |");
             for q in &budgets {
@@ -895,6 +903,43 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
             }
             out.push('\n');
         }
+    }
+    // Over the tasks: per method and budget, the IQM of every cell (all tasks and seeds) with
+    // its 95% stratified-bootstrap interval, as the aggregate table gives it per row.
+    let mut methods: Vec<&str> = Vec::new();
+    for (_, m) in &by {
+        for (name, _) in m {
+            if !methods.contains(&name.as_str()) {
+                methods.push(name);
+            }
+        }
+    }
+    let all: Vec<&MethodBudgets> = by.iter().flat_map(|(_, m)| m).collect();
+    let budgets = budgets_of(&all);
+    let _ = write!(
+        out,
+        "\nOver the {} task{}: IQM [95% CI] of every cell of a method and budget (n: cells)\n\n",
+        by.len(),
+        if by.len() == 1 { "" } else { "s" }
+    );
+    header(&mut out, &budgets);
+    for method in methods {
+        let _ = write!(out, "| {method} |");
+        for q in &budgets {
+            let groups: Vec<Vec<f64>> = by
+                .iter()
+                .filter_map(|(_, m)| m.iter().find(|(name, _)| name == method))
+                .filter_map(|(_, b)| b.iter().find(|x| x.0 == *q).map(|x| x.1.clone()))
+                .collect();
+            let n: usize = groups.iter().map(Vec::len).sum();
+            if n == 0 {
+                out.push_str(" – |");
+                continue;
+            }
+            let (p, lo, hi) = oprl_baselines::iqm_with_ci(&groups, 2000, 0.95, 0);
+            let _ = write!(out, " {p:.1} [{lo:.1}, {hi:.1}] (n = {n}) |");
+        }
+        out.push('\n');
     }
     Some(out)
 }
@@ -1130,6 +1175,13 @@ mod tests {
             "{table}"
         );
         assert!(!table.contains("true-reward"), "{table}");
+        // Over the tasks (one task here): the IQM of each method's cells per budget.
+        assert!(
+            table.contains("Over the 1 task: IQM [95% CI]")
+                && table.contains("| pt | 10.0 [10.0, 10.0] (n = 2) |")
+                && table.contains("| opride | – | 50.0 [50.0, 50.0] (n = 1) |"),
+            "{table}"
+        );
         let svg = results_svg(&results).unwrap();
         assert!(
             svg.contains("number of queries") && svg.contains(">pt<"),
