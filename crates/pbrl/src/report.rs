@@ -488,6 +488,25 @@ fn seed_score(score: f64) -> String {
     }
 }
 
+/// The IQM of every run of `groups` (one group per task: its seeds) with its 95%
+/// stratified-bootstrap interval, as the tables print it: `56.0 [41.0, 62.3]`. Resampling
+/// within a task of one seed always draws that seed, so where a task has a single run the
+/// bootstrap cannot see its spread and its interval would be too narrow (`[56.0, 56.0]` for
+/// one seed everywhere): the tables print no interval then, and say why.
+fn iqm_with_interval(groups: &[Vec<f64>]) -> String {
+    let (p, lo, hi) = oprl_baselines::iqm_with_ci(groups, 2000, 0.95, 0);
+    let single = groups.iter().filter(|g| g.len() == 1).count();
+    if single == 0 {
+        return format!("{p:.1} [{lo:.1}, {hi:.1}]");
+    }
+    let tasks = groups.iter().filter(|g| !g.is_empty()).count();
+    if single == tasks {
+        format!("{p:.1} [no interval: 1 seed]")
+    } else {
+        format!("{p:.1} [no interval: 1 seed on {single} of {tasks} tasks]")
+    }
+}
+
 /// Per method: the IQM of every run (all tasks and seeds) with its 95% stratified-bootstrap
 /// interval, the data's and the learned reward's diagnostics, and where the time of a cell
 /// goes.
@@ -514,7 +533,7 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
                     .collect()
             })
             .collect();
-        let (p, lo, hi) = oprl_baselines::iqm_with_ci(&groups, 2000, 0.95, 0);
+        let iqm = iqm_with_interval(&groups);
         let n = runs.len().max(1) as f64;
         let mean = |f: &dyn Fn(&oprl_baselines::CellResult) -> f64| {
             runs.iter().map(|r| f(r)).sum::<f64>() / n
@@ -534,7 +553,7 @@ pub fn aggregate_table(results: &[oprl_baselines::CellResult]) -> String {
         };
         let _ = writeln!(
             out,
-            "| {m} | {p:.1} [{lo:.1}, {hi:.1}] | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} |",
+            "| {m} | {iqm} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} |",
             reward(&|d| d.label_accuracy),
             reward(&|d| d.pair_accuracy),
             reward(&|d| d.reward_correlation),
@@ -936,8 +955,7 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
                 out.push_str(" – |");
                 continue;
             }
-            let (p, lo, hi) = oprl_baselines::iqm_with_ci(&groups, 2000, 0.95, 0);
-            let _ = write!(out, " {p:.1} [{lo:.1}, {hi:.1}] (n = {n}) |");
+            let _ = write!(out, " {} (n = {n}) |", iqm_with_interval(&groups));
         }
         out.push('\n');
     }
@@ -1148,6 +1166,30 @@ mod tests {
     }
 
     #[test]
+    fn an_iqm_over_tasks_of_one_seed_has_no_interval() {
+        // Two seeds on one task, one on the other: the bootstrap cannot see the second's
+        // spread, so no interval is printed; with two seeds everywhere it is.
+        assert_eq!(
+            iqm_with_interval(&[vec![10.0, 30.0], vec![50.0]]),
+            "30.0 [no interval: 1 seed on 1 of 2 tasks]"
+        );
+        assert_eq!(
+            iqm_with_interval(&[vec![10.0], vec![], vec![50.0]]),
+            "30.0 [no interval: 1 seed]"
+        );
+        let both = iqm_with_interval(&[vec![10.0, 30.0], vec![50.0, 70.0]]);
+        assert!(
+            both.starts_with("40.0 [") && !both.contains("no interval"),
+            "{both}"
+        );
+        let table = aggregate_table(&[cell("pt", Some(10), 0, 40.0, &[])]);
+        assert!(
+            table.contains("| pt | 40.0 [no interval: 1 seed] |"),
+            "{table}"
+        );
+    }
+
+    #[test]
     fn a_budget_sweep_gives_the_fig4_table_and_plot() {
         let results = vec![
             cell("pt", Some(5), 0, 10.0, &[]),
@@ -1179,7 +1221,7 @@ mod tests {
         assert!(
             table.contains("Over the 1 task: IQM [95% CI]")
                 && table.contains("| pt | 10.0 [10.0, 10.0] (n = 2) |")
-                && table.contains("| opride | – | 50.0 [50.0, 50.0] (n = 1) |"),
+                && table.contains("| opride | – | 50.0 [no interval: 1 seed] (n = 1) |"),
             "{table}"
         );
         let svg = results_svg(&results).unwrap();
