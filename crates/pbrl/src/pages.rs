@@ -12,7 +12,8 @@
 //!
 //! A marker may also name `--svg FILE`: the block's plot (`pbrl report --svg`), which the
 //! page shows with an image link of its own outside the block, and `--methods A,B` /
-//! `--tasks X,Y`: only those cells of its directories (a figure sharing another's cells).
+//! `--tasks X,Y` / `--only-seeds 0,1`: only those cells of its directories (a figure sharing
+//! another's cells).
 //!
 //! `pbrl report --update PAGE` rewrites every block (and plot) from the cells it names
 //! (paths relative to the current directory, the workspace root for the book), and the
@@ -81,9 +82,24 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
                 ["--svg", f] if svg.is_none() => svg = Some(PathBuf::from(f)),
                 ["--methods", m] if select.methods.is_empty() => select.methods = names(m),
                 ["--tasks", t] if select.tasks.is_empty() => select.tasks = names(t),
+                ["--only-seeds", n] if select.seeds.is_empty() => {
+                    select.seeds = n
+                        .split(',')
+                        .map(|x| x.parse::<u64>())
+                        .collect::<Result<_, _>>()
+                        .with_context(|| {
+                            format!(
+                                "{}:{}: `--only-seeds {n}`: expected seeds as whole numbers, \
+                                 comma-separated (`0,1,2`)",
+                                page.display(),
+                                i + 1
+                            )
+                        })?
+                }
                 _ => anyhow::bail!(
                     "{}:{}: a report marker takes `--dir DIR` (repeatable) and at most one \
-                     each of `--svg FILE`, `--methods A,B` and `--tasks X,Y`, found `{}`",
+                     each of `--svg FILE`, `--methods A,B`, `--tasks X,Y` and \
+                     `--only-seeds 0,1`, found `{}`",
                     page.display(),
                     i + 1,
                     pair.join(" ")
@@ -191,7 +207,7 @@ mod tests {
     #[test]
     fn blocks_are_found_with_their_directories_and_plot() {
         let text = "# T\n<!-- pbrl report --dir a --dir b/c --svg p.svg --methods pt,oprl \
-                    --tasks push-v3 -->\nold\n<!-- end pbrl report -->\ntail\n";
+                    --tasks push-v3 --only-seeds 0,2 -->\nold\n<!-- end pbrl report -->\ntail\n";
         let blocks = report_blocks(page(), text).unwrap();
         assert_eq!(
             blocks,
@@ -201,6 +217,7 @@ mod tests {
                 select: report::Selection {
                     methods: vec!["pt".into(), "oprl".into()],
                     tasks: vec!["push-v3".into()],
+                    seeds: vec![0, 2],
                 },
                 start: 1,
                 end: 3
@@ -224,7 +241,13 @@ mod tests {
         assert!(err(&format!(
             "<!-- pbrl report --dir a --svg x.svg --svg y.svg -->\n{end}"
         ))
-        .contains("`--svg FILE`, `--methods A,B` and `--tasks X,Y`, found `--svg y.svg`"));
+        .contains("`--tasks X,Y` and `--only-seeds 0,1`, found `--svg y.svg`"));
+        assert!(err(&format!(
+            "<!-- pbrl report --dir a --only-seeds 0,x -->\n{end}"
+        ))
+        .contains(
+            "page.md:1: `--only-seeds 0,x`: expected seeds as whole numbers, comma-separated"
+        ));
         assert!(err(&format!("<!-- pbrl report -->\n{end}")).contains("at least one"));
         assert!(err(&format!("a\nb\n{end}")).contains("page.md:3:"));
         assert!(err("<!-- pbrl report --dir a\n").contains("one line ending in `-->`"));

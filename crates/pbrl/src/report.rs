@@ -238,7 +238,8 @@ pub fn load_results_where(
 }
 
 /// Which cells of the reported directories a report keeps: those of the named methods (every
-/// budget of each: `pt` keeps `pt-q5` and `pt-q20` too) and tasks; an empty list keeps all.
+/// budget of each: `pt` keeps `pt-q5` and `pt-q20` too), tasks and seeds; an empty list
+/// keeps all.
 /// A figure that shares cells with another (Fig. 4's 10-query column is Fig. 3's cells)
 /// reports both directories with the methods it shows.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -247,6 +248,9 @@ pub struct Selection {
     pub methods: Vec<String>,
     /// Task names (`push-v3`, `maze-medium`).
     pub tasks: Vec<String>,
+    /// Seeds (`0, 1, 2`): a figure whose columns come from directories of different seed
+    /// counts compares them on the seeds they share.
+    pub seeds: Vec<u64>,
 }
 
 impl Selection {
@@ -291,10 +295,16 @@ impl Selection {
             &self.tasks,
             results.iter().map(|r| r.spec.task.name()).collect(),
         )?;
+        check(
+            "only-seeds",
+            &self.seeds.iter().map(u64::to_string).collect::<Vec<_>>(),
+            results.iter().map(|r| r.spec.seed.to_string()).collect(),
+        )?;
         Ok(results
             .into_iter()
             .filter(|r| self.methods.is_empty() || self.methods.contains(&r.spec.method.name))
             .filter(|r| self.tasks.is_empty() || self.tasks.contains(&r.spec.task.name()))
+            .filter(|r| self.seeds.is_empty() || self.seeds.contains(&r.spec.seed))
             .collect())
     }
 }

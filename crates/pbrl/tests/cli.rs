@@ -512,4 +512,13 @@ fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table_and
     let typo = pbrl(&["report", "--dir", out, "--tasks", "maze-large"]);
     let err = String::from_utf8_lossy(&typo.stderr);
     assert!(err.contains("--tasks: no cell of `maze-large`"), "{err}");
+    // Seeds select the same way (the only seed here is 0).
+    let seeds = pbrl(&["report", "--dir", out, "--only-seeds", "0"]);
+    assert_eq!(String::from_utf8_lossy(&seeds.stdout), table);
+    let typo = pbrl(&["report", "--dir", out, "--only-seeds", "0,7"]);
+    let err = String::from_utf8_lossy(&typo.stderr);
+    assert!(
+        err.contains("--only-seeds: no cell of `7`") && err.contains("have: 0"),
+        "{err}"
+    );
 }

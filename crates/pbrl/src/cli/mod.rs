@@ -156,14 +156,18 @@ pub enum Command {
         /// Only these tasks (comma-separated), as `--methods`.
         #[arg(long, value_delimiter = ',', value_name = "NAMES")]
         tasks: Vec<String>,
+        /// Only these seeds (comma-separated, `0,1,2`; not a count, unlike a sweep's
+        /// `--seeds`): compare columns of different directories on the seeds they share.
+        #[arg(long, value_delimiter = ',', value_name = "SEEDS")]
+        only_seeds: Vec<u64>,
         /// Rewrite the report blocks of these book pages from the cells they name instead
         /// (a block: `<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`, DIR
-        /// relative to the current directory; a marker may name `--svg`, `--methods` and
-        /// `--tasks` too); repeatable.
+        /// relative to the current directory; a marker may name `--svg`, `--methods`,
+        /// `--tasks` and `--only-seeds` too); repeatable.
         #[arg(
             long,
             value_name = "PAGE",
-            conflicts_with_all = ["dir", "format", "svg", "methods", "tasks"]
+            conflicts_with_all = ["dir", "format", "svg", "methods", "tasks", "only_seeds"]
         )]
         update: Vec<PathBuf>,
     },
@@ -283,12 +287,14 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             svg,
             methods,
             tasks,
+            only_seeds,
             update,
         } => {
             if update.is_empty() {
                 let select = crate::report::Selection {
                     methods: methods.clone(),
                     tasks: tasks.clone(),
+                    seeds: only_seeds.clone(),
                 };
                 reporting::report(dir, &select, *format, svg.as_deref())
             } else {
