@@ -338,15 +338,16 @@ pub fn load_reported_where(
 }
 
 /// `pbrl report`'s Markdown: the score table, the scores per seed, the IQM and reward
-/// diagnostics, the reward-quality line, the selection diagnostics and the Fig. 4 table where
-/// the results have them, and the provenance line, separated by blank lines.
+/// diagnostics, the reward-quality line, the selection diagnostics and the table against the
+/// swept setting (Fig. 4's budgets, Fig. 8/9's segment lengths) where the results have them,
+/// and the provenance line, separated by blank lines.
 pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
     let mut parts = vec![score_table(results, &scale_label(results))];
     parts.extend(seeds_table(results));
     parts.push(aggregate_table(results));
     parts.extend(reward_and_score_line(results));
     parts.extend(selection_table(results));
-    parts.extend(queries_table(results));
+    parts.extend(swept_table(results));
     parts.extend(provenance_line(results));
     parts
         .iter()
@@ -797,7 +798,7 @@ pub fn split_rows_by_settings(results: &mut [oprl_baselines::CellResult]) {
         if extra.is_empty() {
             continue;
         }
-        let tag = format!("[{}]", extra.join(", "));
+        let tag = format!("[{}]", extra.join(TAG_SEPARATOR));
         let method = &mut r.spec.method;
         method.name = match method.budget() {
             // `label()` then reads `<base> [tag]-q<budget>`, as the untagged rows read.
@@ -807,6 +808,35 @@ pub fn split_rows_by_settings(results: &mut [oprl_baselines::CellResult]) {
             _ => format!("{} {tag}", method.name),
         };
     }
+}
+
+/// Between the `key=value` pairs of a row's settings tag (`pt [precision=bf16, segment_length=100]`).
+const TAG_SEPARATOR: &str = ", ";
+
+/// A row name of [`split_rows_by_settings`] without the settings `keys` in its tag, the tag
+/// dropped when nothing is left: `pt [precision=bf16, segment_length=100]-q5` without
+/// `segment_length` is `pt [precision=bf16]-q5`.
+fn without_settings(label: &str, keys: &[&str]) -> String {
+    let (Some(open), Some(close)) = (label.find(" ["), label.rfind(']')) else {
+        return label.to_string();
+    };
+    if close < open {
+        return label.to_string();
+    }
+    let kept: Vec<&str> = label[open + 2..close]
+        .split(TAG_SEPARATOR)
+        .filter(|pair| {
+            !keys
+                .iter()
+                .any(|k| pair.split_once('=').is_some_and(|(key, _)| key == *k))
+        })
+        .collect();
+    let tag = if kept.is_empty() {
+        String::new()
+    } else {
+        format!(" [{}]", kept.join(TAG_SEPARATOR))
+    };
+    format!("{}{tag}{}", &label[..open], &label[close + 1..])
 }
 
 /// The scale the results ran at, for table headers: its name, the settings overrides when
@@ -842,48 +872,112 @@ fn slot<V: Default>(list: &mut Vec<(String, V)>, key: String) -> &mut V {
     &mut list[i].1
 }
 
-/// Scores grouped by task, then method (base name), then budget, in first-seen order.
-type ByBudget = Vec<(String, Vec<MethodBudgets>)>;
+/// A setting the tables and plots can put on their x axis: Fig. 4's query budget
+/// (`pbrl queries`) or Fig. 8/9's segment length (directories of `pbrl ablate` at several
+/// `--segment-length`s reported together).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Swept {
+    Budget,
+    SegmentLength,
+}
 
-/// One method's scores per budget: (method, [(budget, scores)]).
-type MethodBudgets = (String, Vec<(usize, Vec<f64>)>);
+/// Settings that do not change a success rate, left out of a row's name where the segment
+/// length is swept, so that a method's cells at every length share a row: `eval_until_success`
+/// ends an episode at its first success, which the success rate counts the same.
+const SCORE_NEUTRAL: &[&str] = &["eval_until_success"];
 
-fn scores_by_budget(results: &[oprl_baselines::CellResult]) -> ByBudget {
-    let mut out: ByBudget = Vec::new();
-    for r in results {
-        let Some(q) = r.spec.method.budget() else {
-            continue;
-        };
-        let task = r.spec.task.name();
-        let method = r.spec.method.base_name().to_string();
-        let methods = slot(&mut out, task);
-        let budgets = slot(methods, method);
-        match budgets.iter_mut().find(|(b, _)| *b == q) {
-            Some((_, v)) => v.push(r.score),
-            None => budgets.push((q, vec![r.score])),
+impl Swept {
+    /// The row of `r` and its value of the setting; `None` for True Reward (no queries, no
+    /// segments) and for a result that records no settings.
+    fn point(self, r: &oprl_baselines::CellResult) -> Option<(String, usize)> {
+        let budget = r.spec.method.budget()?;
+        match self {
+            Swept::Budget => Some((r.spec.method.base_name().to_string(), budget)),
+            Swept::SegmentLength => {
+                let settings = match &r.settings {
+                    Some(s) => s.clone(),
+                    None => r.spec.settings().ok()?,
+                };
+                let mut hidden = vec!["segment_length"];
+                hidden.extend(SCORE_NEUTRAL);
+                Some((
+                    without_settings(&r.spec.method.label(), &hidden),
+                    settings.segment_length,
+                ))
+            }
         }
     }
-    for (_, methods) in &mut out {
-        for (_, budgets) in methods.iter_mut() {
-            budgets.sort_by_key(|(b, _)| *b);
+
+    /// The table's first line, before "mean ± std over …".
+    fn title(self) -> &'static str {
+        match self {
+            Swept::Budget => "Score against the number of queries (Fig. 4)",
+            Swept::SegmentLength => "Score against the segment length (Fig. 8/9)",
+        }
+    }
+
+    /// A column header.
+    fn column(self, value: usize) -> String {
+        match self {
+            Swept::Budget => format!("{value} queries"),
+            Swept::SegmentLength => format!("length {value}"),
+        }
+    }
+
+    /// The plot's x axis.
+    fn axis(self) -> &'static str {
+        match self {
+            Swept::Budget => "number of queries",
+            Swept::SegmentLength => "segment length (steps)",
+        }
+    }
+}
+
+/// Scores grouped by task, then row, then value of the swept setting, in first-seen order.
+type BySetting = Vec<(String, Vec<RowPoints>)>;
+
+/// One row's scores per value of the swept setting: (row, [(value, scores)]).
+type RowPoints = (String, Vec<(usize, Vec<f64>)>);
+
+fn scores_by(results: &[oprl_baselines::CellResult], swept: Swept) -> BySetting {
+    let mut out: BySetting = Vec::new();
+    for r in results {
+        let Some((row, value)) = swept.point(r) else {
+            continue;
+        };
+        let rows = slot(&mut out, r.spec.task.name());
+        let values = slot(rows, row);
+        match values.iter_mut().find(|(v, _)| *v == value) {
+            Some((_, scores)) => scores.push(r.score),
+            None => values.push((value, vec![r.score])),
+        }
+    }
+    for (_, rows) in &mut out {
+        for (_, values) in rows.iter_mut() {
+            values.sort_by_key(|(v, _)| *v);
         }
     }
     out
 }
 
-/// Whether `results` sweep the query budget (some method ran at two or more budgets).
-fn sweeps_budgets(by: &ByBudget) -> bool {
-    by.iter()
-        .any(|(_, methods)| methods.iter().any(|(_, b)| b.len() > 1))
+/// The setting `results` sweep (some row ran at two or more of its values) and their scores
+/// along it; the budget first.
+fn swept_scores(results: &[oprl_baselines::CellResult]) -> Option<(Swept, BySetting)> {
+    [Swept::Budget, Swept::SegmentLength]
+        .into_iter()
+        .map(|swept| (swept, scores_by(results, swept)))
+        .find(|(_, by)| {
+            by.iter()
+                .any(|(_, rows)| rows.iter().any(|(_, values)| values.len() > 1))
+        })
 }
 
 /// Fig. 4's table — score against the number of queries, one table per task, mean ± std over
-/// seeds — when the results sweep the budget (`pbrl queries`); `None` otherwise.
-pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
-    let by = scores_by_budget(results);
-    if !sweeps_budgets(&by) {
-        return None;
-    }
+/// seeds, then the IQM over the tasks — when the results sweep the budget (`pbrl queries`), or
+/// the same against the segment length (Fig. 8/9) when they sweep that instead; `None` when
+/// they sweep neither.
+pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
+    let (swept, by) = swept_scores(results)?;
     let counts = by
         .iter()
         .flat_map(|(_, m)| m.iter().flat_map(|(_, b)| b.iter().map(|(_, v)| v.len())));
@@ -891,34 +985,41 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     let fewest = counts.min().unwrap_or(0);
     // Columns can differ in seeds (Fig. 4's 10-query column may be another figure's cells).
     let mut out = format!(
-        "Score against the number of queries (Fig. 4), mean ± std over {}\n",
+        "{}, mean ± std over {}\n",
+        swept.title(),
         over_seeds(fewest, most)
     );
-    // The budgets of some methods, ascending; a table's header over them.
-    let budgets_of = |methods: &[&MethodBudgets]| -> Vec<usize> {
-        let mut budgets: Vec<usize> = methods
+    if swept == Swept::SegmentLength {
+        out.push_str(
+            "\nA row joins one method's cells at every length (the score table names each \
+             directory's settings; `eval_until_success` does not change a success rate).\n",
+        );
+    }
+    // The values of some rows, ascending; a table's header over them.
+    let values_of = |rows: &[&RowPoints]| -> Vec<usize> {
+        let mut values: Vec<usize> = rows
             .iter()
             .flat_map(|(_, b)| b.iter().map(|x| x.0))
             .collect();
-        budgets.sort_unstable();
-        budgets.dedup();
-        budgets
+        values.sort_unstable();
+        values.dedup();
+        values
     };
-    let header = |out: &mut String, budgets: &[usize]| {
+    let header = |out: &mut String, values: &[usize]| {
         out.push_str("| method |");
-        for q in budgets {
-            let _ = write!(out, " {q} queries |");
+        for v in values {
+            let _ = write!(out, " {} |", swept.column(*v));
         }
-        let _ = write!(out, "\n|---|{}\n", "---|".repeat(budgets.len()));
+        let _ = write!(out, "\n|---|{}\n", "---|".repeat(values.len()));
     };
-    for (task, methods) in &by {
-        let budgets = budgets_of(&methods.iter().collect::<Vec<_>>());
+    for (task, rows) in &by {
+        let values = values_of(&rows.iter().collect::<Vec<_>>());
         let _ = write!(out, "\n{task}\n\n");
-        header(&mut out, &budgets);
-        for (method, b) in methods {
-            let _ = write!(out, "| {method} |");
-            for q in &budgets {
-                match b.iter().find(|x| x.0 == *q) {
+        header(&mut out, &values);
+        for (row, b) in rows {
+            let _ = write!(out, "| {row} |");
+            for value in &values {
+                match b.iter().find(|x| x.0 == *value) {
                     Some((_, v)) => {
                         let (m, s, _) = mean_std_se(v);
                         let _ = write!(out, " {m:.1} ± {s:.1}");
@@ -933,32 +1034,36 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
             out.push('\n');
         }
     }
-    // Over the tasks: per method and budget, the IQM of every cell (all tasks and seeds) with
+    // Over the tasks: per row and value, the IQM of every cell (all tasks and seeds) with
     // its 95% stratified-bootstrap interval, as the aggregate table gives it per row.
-    let mut methods: Vec<&str> = Vec::new();
-    for (_, m) in &by {
-        for (name, _) in m {
-            if !methods.contains(&name.as_str()) {
-                methods.push(name);
+    let mut names: Vec<&str> = Vec::new();
+    for (_, rows) in &by {
+        for (name, _) in rows {
+            if !names.contains(&name.as_str()) {
+                names.push(name);
             }
         }
     }
-    let all: Vec<&MethodBudgets> = by.iter().flat_map(|(_, m)| m).collect();
-    let budgets = budgets_of(&all);
+    let all: Vec<&RowPoints> = by.iter().flat_map(|(_, m)| m).collect();
+    let values = values_of(&all);
+    let kind = match swept {
+        Swept::Budget => "budget",
+        Swept::SegmentLength => "length",
+    };
     let _ = write!(
         out,
-        "\nOver the {} task{}: IQM [95% CI] of every cell of a method and budget (n: cells)\n\n",
+        "\nOver the {} task{}: IQM [95% CI] of every cell of a method and {kind} (n: cells)\n\n",
         by.len(),
         if by.len() == 1 { "" } else { "s" }
     );
-    header(&mut out, &budgets);
-    for method in methods {
-        let _ = write!(out, "| {method} |");
-        for q in &budgets {
+    header(&mut out, &values);
+    for name in names {
+        let _ = write!(out, "| {name} |");
+        for value in &values {
             let groups: Vec<Vec<f64>> = by
                 .iter()
-                .filter_map(|(_, m)| m.iter().find(|(name, _)| name == method))
-                .filter_map(|(_, b)| b.iter().find(|x| x.0 == *q).map(|x| x.1.clone()))
+                .filter_map(|(_, m)| m.iter().find(|(row, _)| row == name))
+                .filter_map(|(_, b)| b.iter().find(|x| x.0 == *value).map(|x| x.1.clone()))
                 .collect();
             let n: usize = groups.iter().map(Vec::len).sum();
             if n == 0 {
@@ -975,26 +1080,26 @@ pub fn queries_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
 /// Cells grouped by task, then method, in first-seen order.
 type CellsByTask<'a> = Vec<(String, Vec<(String, Vec<&'a oprl_baselines::CellResult>)>)>;
 
-/// The plot of a results directory as SVG: Fig. 4 (score against the number of queries, one
-/// panel per task, mean ± standard error over seeds) when the results sweep the budget, else
-/// Fig. 3-style learning curves (score along IQL training, one panel per task, mean ±
-/// standard error over seeds). `None` when neither has two points to draw.
+/// The plot of a results directory as SVG: score against the swept setting (Fig. 4: the
+/// number of queries; Fig. 8/9: the segment length), one panel per task, mean ± standard
+/// error over seeds, when the results sweep one ([`swept_table`]); else Fig. 3-style learning
+/// curves (score along IQL training, one panel per task, mean ± standard error over seeds).
+/// `None` when neither has two points to draw.
 pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
-    let by = scores_by_budget(results);
-    if sweeps_budgets(&by) {
+    if let Some((swept, by)) = swept_scores(results) {
         let charts: Vec<Chart> = by
             .iter()
-            .map(|(task, methods)| Chart {
+            .map(|(task, rows)| Chart {
                 title: task.clone(),
-                x_label: "number of queries".into(),
+                x_label: swept.axis().into(),
                 y_label: "score (success rate × 100)".into(),
-                series: methods
+                series: rows
                     .iter()
-                    .map(|(method, b)| {
+                    .map(|(row, b)| {
                         let stats: Vec<(f64, f64, f64)> =
                             b.iter().map(|(_, v)| mean_std_se(v)).collect();
                         Series {
-                            label: method.clone(),
+                            label: row.clone(),
                             points: b
                                 .iter()
                                 .zip(&stats)
@@ -1006,11 +1111,9 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
                     .collect(),
             })
             .collect();
-        return Some(render_svg(
-            "Score against the number of queries",
-            &charts,
-            2,
-        ));
+        let title = swept.title();
+        let title = title.split(" (Fig.").next().unwrap_or(title);
+        return Some(render_svg(title, &charts, 2));
     }
     // Learning curves: cells of one method and task share the evaluation schedule.
     let mut tasks: CellsByTask<'_> = Vec::new();
@@ -1209,7 +1312,7 @@ mod tests {
             cell("opride", Some(10), 0, 50.0, &[]),
             cell("true-reward", None, 0, 90.0, &[]),
         ];
-        let table = queries_table(&results).unwrap();
+        let table = swept_table(&results).unwrap();
         assert!(
             table.contains("| method | 5 queries | 10 queries |"),
             "{table}"
@@ -1242,12 +1345,93 @@ mod tests {
     }
 
     #[test]
+    fn directories_at_several_segment_lengths_give_the_fig8_9_table_and_plot() {
+        let at = |method: &str, seed: u64, score: f64, length: Option<usize>, bf16: bool| {
+            let mut c = cell(method, Some(10), seed, score, &[]);
+            if let Some(l) = length {
+                c.spec.overrides.segment_length = Some(l);
+                c.spec.overrides.eval_until_success = Some(true);
+            }
+            if bf16 {
+                c.spec.overrides.precision = Some(nn_kernels::Precision::Bf16);
+            }
+            c
+        };
+        let mut results = vec![
+            // The cpu scale's own length, 25: Fig. 3's directory.
+            at("pt", 0, 10.0, None, false),
+            at("pt", 1, 30.0, None, false),
+            at("opride", 0, 40.0, None, false),
+            // Length 100 with another setting that does not change a success rate.
+            at("pt", 0, 60.0, Some(100), false),
+            at("opride", 0, 70.0, Some(100), false),
+            // A setting that can change the numbers keeps its own row.
+            at("opride", 0, 20.0, Some(100), true),
+            cell("true-reward", None, 0, 90.0, &[]),
+        ];
+        split_rows_by_settings(&mut results);
+        assert_eq!(
+            results[3].spec.method.label(),
+            "pt [eval_until_success=true, segment_length=100]"
+        );
+        let table = swept_table(&results).unwrap();
+        assert!(
+            table.starts_with(
+                "Score against the segment length (Fig. 8/9), mean ± std over 1–2 seeds"
+            ),
+            "{table}"
+        );
+        assert!(
+            table.contains("| method | length 25 | length 100 |")
+                && table.contains("| pt | 20.0 ± 14.1 | 60.0 ± 0.0 [n = 1] |")
+                && table.contains("| opride | 40.0 ± 0.0 [n = 1] | 70.0 ± 0.0 [n = 1] |")
+                && table.contains("| opride [precision=bf16] | – | 20.0 ± 0.0 [n = 1] |"),
+            "{table}"
+        );
+        assert!(!table.contains("true-reward"), "{table}");
+        assert!(
+            table.contains("IQM [95% CI] of every cell of a method and length (n: cells)")
+                && table.contains(
+                    "| pt | 20.0 [10.0, 30.0] (n = 2) | 60.0 [no interval: 1 seed] (n = 1) |"
+                ),
+            "{table}"
+        );
+        let svg = results_svg(&results).unwrap();
+        assert!(svg.contains("segment length (steps)"), "{svg}");
+        // One length (a single directory): neither table nor plot against it.
+        let one = vec![
+            at("pt", 0, 60.0, Some(100), false),
+            at("pt", 1, 20.0, Some(100), false),
+        ];
+        assert!(swept_table(&one).is_none());
+        assert!(results_svg(&one).is_none());
+    }
+
+    #[test]
+    fn a_settings_tag_loses_only_the_named_settings() {
+        let hidden = ["segment_length", "eval_until_success"];
+        assert_eq!(without_settings("pt", &hidden), "pt");
+        assert_eq!(
+            without_settings("pt [eval_until_success=true, segment_length=100]", &hidden),
+            "pt"
+        );
+        assert_eq!(
+            without_settings("pt [precision=bf16, segment_length=100]-q5", &hidden),
+            "pt [precision=bf16]-q5"
+        );
+        assert_eq!(
+            without_settings("pt [iql_hidden=[64,64], segment_length=100]", &hidden),
+            "pt [iql_hidden=[64,64]]"
+        );
+    }
+
+    #[test]
     fn without_a_budget_sweep_the_plot_is_the_learning_curves() {
         let results = vec![
             cell("pt", None, 0, 30.0, &[0.0, 30.0]),
             cell("pt", None, 1, 50.0, &[10.0, 50.0]),
         ];
-        assert!(queries_table(&results).is_none());
+        assert!(swept_table(&results).is_none());
         let svg = results_svg(&results).unwrap();
         assert!(svg.contains("IQL steps"), "{svg}");
         // Nothing to draw: single-point curves and one budget.

@@ -146,7 +146,9 @@ pub enum Command {
         #[arg(long, value_enum, default_value = "markdown")]
         format: ReportFormat,
         /// Also write the plot here as SVG: score against the number of queries (Fig. 4)
-        /// when the results sweep the budget, else the learning curves (Fig. 3 style).
+        /// when the results sweep the budget, against the segment length (Fig. 8/9) when
+        /// directories of several lengths are reported together, else the learning curves
+        /// (Fig. 3 style).
         #[arg(long)]
         svg: Option<PathBuf>,
         /// Only these methods (comma-separated names, every budget of each: `pt` keeps
