@@ -908,11 +908,19 @@ impl Swept {
         }
     }
 
-    /// The table's first line, before "mean ± std over …".
+    /// The plot's title, and the table's with the paper's figure after it.
     fn title(self) -> &'static str {
         match self {
-            Swept::Budget => "Score against the number of queries (Fig. 4)",
-            Swept::SegmentLength => "Score against the segment length (Fig. 8/9)",
+            Swept::Budget => "Score against the number of queries",
+            Swept::SegmentLength => "Score against the segment length",
+        }
+    }
+
+    /// The paper's figure of this sweep.
+    fn figure(self) -> &'static str {
+        match self {
+            Swept::Budget => "Fig. 4",
+            Swept::SegmentLength => "Fig. 8/9",
         }
     }
 
@@ -985,8 +993,9 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     let fewest = counts.min().unwrap_or(0);
     // Columns can differ in seeds (Fig. 4's 10-query column may be another figure's cells).
     let mut out = format!(
-        "{}, mean ± std over {}\n",
+        "{} ({}), mean ± std over {}\n",
         swept.title(),
+        swept.figure(),
         over_seeds(fewest, most)
     );
     if swept == Swept::SegmentLength {
@@ -1111,9 +1120,7 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
                     .collect(),
             })
             .collect();
-        let title = swept.title();
-        let title = title.split(" (Fig.").next().unwrap_or(title);
-        return Some(render_svg(title, &charts, 2));
+        return Some(render_svg(swept.title(), &charts, 2));
     }
     // Learning curves: cells of one method and task share the evaluation schedule.
     let mut tasks: CellsByTask<'_> = Vec::new();
