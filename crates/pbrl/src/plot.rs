@@ -223,6 +223,16 @@ fn panel(out: &mut String, chart: &Chart, labels: &[&str], ox: f64, oy: f64) {
             pts.join(" "),
             dash_attr(dash)
         );
+        // A line of one point draws nothing: a method measured at one budget or length so
+        // far is a dot.
+        if let [(x, y)] = s.points[..] {
+            let _ = writeln!(
+                out,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="4" fill="{color}"/>"#,
+                px(x),
+                py(y)
+            );
+        }
     }
 }
 
@@ -325,12 +335,19 @@ mod tests {
                 },
             ],
         };
-        let svg = render_svg("T", &[chart.clone(), chart], 2);
+        let svg = render_svg("T", &[chart.clone(), chart.clone()], 2);
         assert_eq!(svg.matches("<polyline").count(), 4);
+        assert_eq!(svg.matches("<circle").count(), 0);
         // One legend for the figure: an entry per label, not per panel.
         assert_eq!(svg.matches(">one</text>").count(), 1);
         assert_eq!(svg.matches("<polygon").count(), 2);
         assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));
+        // A series of one point is drawn as a dot.
+        let mut single = chart;
+        single.series[0].points.truncate(1);
+        single.series[0].band = None;
+        let svg = render_svg("T", &[single], 2);
+        assert_eq!(svg.matches("<circle").count(), 1);
     }
 
     #[test]
