@@ -932,6 +932,14 @@ impl Swept {
         }
     }
 
+    /// One value of the setting, in words.
+    fn noun(self) -> &'static str {
+        match self {
+            Swept::Budget => "budget",
+            Swept::SegmentLength => "length",
+        }
+    }
+
     /// The plot's x axis.
     fn axis(self) -> &'static str {
         match self {
@@ -1055,15 +1063,12 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     }
     let all: Vec<&RowPoints> = by.iter().flat_map(|(_, m)| m).collect();
     let values = values_of(&all);
-    let kind = match swept {
-        Swept::Budget => "budget",
-        Swept::SegmentLength => "length",
-    };
     let _ = write!(
         out,
-        "\nOver the {} task{}: IQM [95% CI] of every cell of a method and {kind} (n: cells)\n\n",
+        "\nOver the {} task{}: IQM [95% CI] of every cell of a method and {} (n: cells)\n\n",
         by.len(),
-        if by.len() == 1 { "" } else { "s" }
+        if by.len() == 1 { "" } else { "s" },
+        swept.noun()
     );
     header(&mut out, &values);
     for name in names {
