@@ -244,7 +244,7 @@ pub fn load_results_where(
 /// reports both directories with the methods it shows.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Selection {
-    /// Method names (a cell's `method.name`), in no particular order.
+    /// Method names (a cell's `method.name`), in the order the tables list their rows.
     pub methods: Vec<String>,
     /// Task names (`push-v3`, `maze-medium`).
     pub tasks: Vec<String>,
@@ -300,12 +300,15 @@ impl Selection {
             &self.seeds.iter().map(u64::to_string).collect::<Vec<_>>(),
             results.iter().map(|r| r.spec.seed.to_string()).collect(),
         )?;
-        Ok(results
+        let mut kept: Vec<_> = results
             .into_iter()
             .filter(|r| self.methods.is_empty() || self.methods.contains(&r.spec.method.name))
             .filter(|r| self.tasks.is_empty() || self.tasks.contains(&r.spec.task.name()))
             .filter(|r| self.seeds.is_empty() || self.seeds.contains(&r.spec.seed))
-            .collect())
+            .collect();
+        // Rows in the order named (a stable sort: each method's cells keep theirs).
+        kept.sort_by_key(|r| self.methods.iter().position(|m| *m == r.spec.method.name));
+        Ok(kept)
     }
 }
 

@@ -501,6 +501,18 @@ fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table_and
         some.contains("| pt |") && !some.contains("| true-reward |"),
         "{some}"
     );
+    // ... listed in the order named (the cells' own order puts pt first) ...
+    let ordered = pbrl(&["report", "--dir", out, "--methods", "true-reward,pt"]);
+    let ordered = String::from_utf8_lossy(&ordered.stdout);
+    let at = |text: &str, row: &str| text.find(row).unwrap();
+    assert!(
+        at(&table, "| pt |") < at(&table, "| true-reward |"),
+        "{table}"
+    );
+    assert!(
+        at(&ordered, "| true-reward |") < at(&ordered, "| pt |"),
+        "{ordered}"
+    );
     // ... and a name no cell has is an error naming what the cells have, not an empty row.
     let typo = pbrl(&["report", "--dir", out, "--methods", "pt,ppt"]);
     let err = String::from_utf8_lossy(&typo.stderr);

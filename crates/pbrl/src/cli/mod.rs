@@ -151,8 +151,9 @@ pub enum Command {
         /// (Fig. 3 style).
         #[arg(long)]
         svg: Option<PathBuf>,
-        /// Only these methods (comma-separated names, every budget of each: `pt` keeps
-        /// `pt-q5`); a name no cell has is an error listing the names the cells have.
+        /// Only these methods, their rows in this order (comma-separated names, every budget
+        /// of each: `pt` keeps `pt-q5`); a name no cell has is an error listing the names the
+        /// cells have.
         #[arg(long, value_delimiter = ',', value_name = "NAMES")]
         methods: Vec<String>,
         /// Only these tasks (comma-separated), as `--methods`.
