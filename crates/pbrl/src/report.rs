@@ -911,19 +911,21 @@ impl Swept {
         }
     }
 
-    /// The plot's title, and the table's with the paper's figure after it.
-    fn title(self) -> &'static str {
+    /// What the tables and the plot call this setting.
+    fn words(self) -> &'static SweptWords {
         match self {
-            Swept::Budget => "Score against the number of queries",
-            Swept::SegmentLength => "Score against the segment length",
-        }
-    }
-
-    /// The paper's figure of this sweep.
-    fn figure(self) -> &'static str {
-        match self {
-            Swept::Budget => "Fig. 4",
-            Swept::SegmentLength => "Fig. 8/9",
+            Swept::Budget => &SweptWords {
+                title: "Score against the number of queries",
+                figure: "Fig. 4",
+                noun: "budget",
+                axis: "number of queries",
+            },
+            Swept::SegmentLength => &SweptWords {
+                title: "Score against the segment length",
+                figure: "Fig. 8/9",
+                noun: "length",
+                axis: "segment length (steps)",
+            },
         }
     }
 
@@ -934,22 +936,18 @@ impl Swept {
             Swept::SegmentLength => format!("length {value}"),
         }
     }
+}
 
+/// The words of a [`Swept`] setting.
+struct SweptWords {
+    /// The plot's title, and the table's with the paper's figure after it.
+    title: &'static str,
+    /// The paper's figure of this sweep.
+    figure: &'static str,
     /// One value of the setting, in words.
-    fn noun(self) -> &'static str {
-        match self {
-            Swept::Budget => "budget",
-            Swept::SegmentLength => "length",
-        }
-    }
-
+    noun: &'static str,
     /// The plot's x axis.
-    fn axis(self) -> &'static str {
-        match self {
-            Swept::Budget => "number of queries",
-            Swept::SegmentLength => "segment length (steps)",
-        }
-    }
+    axis: &'static str,
 }
 
 /// Scores grouped by task, then row, then value of the swept setting, in first-seen order.
@@ -1005,8 +1003,8 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     // Columns can differ in seeds (Fig. 4's 10-query column may be another figure's cells).
     let mut out = format!(
         "{} ({}), mean ± std over {}\n",
-        swept.title(),
-        swept.figure(),
+        swept.words().title,
+        swept.words().figure,
         over_seeds(fewest, most)
     );
     if swept == Swept::SegmentLength {
@@ -1071,7 +1069,7 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
         "\nOver the {} task{}: IQM [95% CI] of every cell of a method and {} (n: cells)\n\n",
         by.len(),
         if by.len() == 1 { "" } else { "s" },
-        swept.noun()
+        swept.words().noun
     );
     header(&mut out, &values);
     for name in names {
@@ -1108,7 +1106,7 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
             .iter()
             .map(|(task, rows)| Chart {
                 title: task.clone(),
-                x_label: swept.axis().into(),
+                x_label: swept.words().axis.into(),
                 y_label: "score (success rate × 100)".into(),
                 series: rows
                     .iter()
@@ -1128,7 +1126,7 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
                     .collect(),
             })
             .collect();
-        return Some(render_svg(swept.title(), &charts, 2));
+        return Some(render_svg(swept.words().title, &charts, 2));
     }
     // Learning curves: cells of one method and task share the evaluation schedule.
     let mut tasks: CellsByTask<'_> = Vec::new();
