@@ -884,10 +884,10 @@ enum Swept {
     SegmentLength,
 }
 
-/// Settings that do not change a success rate, left out of a row's name where the segment
-/// length is swept, so that a method's cells at every length share a row: `eval_until_success`
-/// ends an episode at its first success, which the success rate counts the same.
-const SCORE_NEUTRAL: &[&str] = &["eval_until_success"];
+/// Settings left out of a row's name where the segment length is swept, so that a method's
+/// cells at every length share a row: the length itself, and `eval_until_success`, which ends
+/// an episode at its first success and so leaves the success rate as it is.
+const JOINED_ACROSS_LENGTHS: &[&str] = &["segment_length", "eval_until_success"];
 
 impl Swept {
     /// The row of `r` and its value of the setting; `None` for True Reward (no queries, no
@@ -897,15 +897,13 @@ impl Swept {
         match self {
             Swept::Budget => Some((r.spec.method.base_name().to_string(), budget)),
             Swept::SegmentLength => {
-                let settings = match &r.settings {
-                    Some(s) => s.clone(),
-                    None => r.spec.settings().ok()?,
+                let length = match &r.settings {
+                    Some(s) => s.segment_length,
+                    None => r.spec.settings().ok()?.segment_length,
                 };
-                let mut hidden = vec!["segment_length"];
-                hidden.extend(SCORE_NEUTRAL);
                 Some((
-                    without_settings(&r.spec.method.label(), &hidden),
-                    settings.segment_length,
+                    without_settings(&r.spec.method.label(), JOINED_ACROSS_LENGTHS),
+                    length,
                 ))
             }
         }
