@@ -312,9 +312,8 @@ impl Selection {
     }
 }
 
-/// The finished cells of every directory in `dirs`, a method whose cells ran at different
-/// settings split into a row per setting ([`split_rows_by_settings`]): what `pbrl report`
-/// reports. A directory without a finished cell is an error naming it.
+/// The finished cells of every directory in `dirs`: what `pbrl report` reports. A directory
+/// without a finished cell is an error naming it.
 pub fn load_reported(dirs: &[PathBuf]) -> anyhow::Result<Vec<oprl_baselines::CellResult>> {
     load_reported_where(dirs, &Selection::all(), &|_| true)
 }
@@ -335,23 +334,23 @@ pub fn load_reported_where(
         );
         results.extend(found);
     }
-    let mut results = select.apply(results, dirs)?;
-    split_rows_by_settings(&mut results);
-    Ok(results)
+    select.apply(results, dirs)
 }
 
 /// `pbrl report`'s Markdown: the score table, the scores per seed, the IQM and reward
 /// diagnostics, the reward-quality line, the selection diagnostics and the table against the
 /// swept setting (Fig. 4's budgets, Fig. 8/9's segment lengths) where the results have them,
-/// and the provenance line, separated by blank lines.
+/// and the provenance line, separated by blank lines. A method whose cells ran at different
+/// settings has a row per setting ([`named_rows`]).
 pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
-    let mut parts = vec![score_table(results, &scale_label(results))];
-    parts.extend(seeds_table(results));
-    parts.push(aggregate_table(results));
-    parts.extend(reward_and_score_line(results));
-    parts.extend(selection_table(results));
+    let rows = named_rows(results);
+    let mut parts = vec![score_table(&rows, &scale_label(&rows))];
+    parts.extend(seeds_table(&rows));
+    parts.push(aggregate_table(&rows));
+    parts.extend(reward_and_score_line(&rows));
+    parts.extend(selection_table(&rows));
     parts.extend(swept_table(results));
-    parts.extend(provenance_line(results));
+    parts.extend(provenance_line(&rows));
     parts
         .iter()
         .map(|p| p.trim_end())
@@ -765,81 +764,93 @@ pub fn latex_table(results: &[oprl_baselines::CellResult], scale: &str) -> Strin
     out
 }
 
-/// The settings a cell ran at, as `key=value` pairs: its scale and each override.
-fn setting_pairs(r: &oprl_baselines::CellResult) -> Vec<String> {
-    let mut pairs = vec![format!("scale={}", r.spec.scale.name())];
+/// The settings a cell ran at, as (key, value) pairs: its scale and each override.
+fn setting_pairs(r: &oprl_baselines::CellResult) -> Vec<(String, String)> {
+    let mut pairs = vec![("scale".to_string(), r.spec.scale.name().to_string())];
     if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(&r.spec.overrides) {
         for (k, v) in map {
-            match v.as_str() {
-                Some(text) => pairs.push(format!("{k}={text}")),
-                None => pairs.push(format!("{k}={v}")),
-            }
+            let value = match v.as_str() {
+                Some(text) => text.to_string(),
+                None => v.to_string(),
+            };
+            pairs.push((k, value));
         }
     }
     pairs
 }
 
-/// Where one method's cells ran at different settings (several directories reported
-/// together: `pbrl report --dir A --dir B`), each setting gets its own row: a cell's method
-/// name is followed by the settings it has beyond those every cell shares, e.g.
-/// `pt-ob-vd [precision=bf16]` beside `pt-ob-vd`. When every cell shares its settings (one
-/// directory), nothing is renamed.
-pub fn split_rows_by_settings(results: &mut [oprl_baselines::CellResult]) {
-    let pairs: Vec<Vec<String>> = results.iter().map(setting_pairs).collect();
+/// Per cell, the settings it ran at beyond those every cell shares, leaving out the keys
+/// `joined` (settings a table puts in one row): empty for every cell when they share their
+/// settings (one directory).
+fn extra_settings(
+    results: &[oprl_baselines::CellResult],
+    joined: &[&str],
+) -> Vec<Vec<(String, String)>> {
+    let pairs: Vec<Vec<(String, String)>> = results
+        .iter()
+        .map(|r| {
+            let mut p = setting_pairs(r);
+            p.retain(|(k, _)| !joined.contains(&k.as_str()));
+            p
+        })
+        .collect();
     let Some(first) = pairs.first() else {
-        return;
+        return Vec::new();
     };
-    let common: Vec<&String> = first
+    let common: Vec<&(String, String)> = first
         .iter()
         .filter(|p| pairs.iter().all(|q| q.contains(p)))
         .collect();
-    let extra: Vec<Vec<String>> = pairs
+    pairs
         .iter()
         .map(|q| q.iter().filter(|p| !common.contains(p)).cloned().collect())
-        .collect();
-    for (r, extra) in results.iter_mut().zip(extra) {
-        if extra.is_empty() {
-            continue;
+        .collect()
+}
+
+/// A row's name without its budget: the method's, followed by a tag of the `extra` settings
+/// ([`extra_settings`]), e.g. `pt-ob-vd [precision=bf16]`.
+fn row_stem(m: &oprl_baselines::MethodConfig, extra: &[(String, String)]) -> String {
+    if extra.is_empty() {
+        return m.base_name().to_string();
+    }
+    let pairs: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let tag = format!("[{}]", pairs.join(", "));
+    match m.budget() {
+        Some(b) if b != oprl_baselines::method::PAPER_BUDGET => {
+            format!("{} {tag}", m.base_name())
         }
-        let tag = format!("[{}]", extra.join(TAG_SEPARATOR));
-        let method = &mut r.spec.method;
-        method.name = match method.budget() {
-            // `label()` then reads `<base> [tag]-q<budget>`, as the untagged rows read.
-            Some(b) if b != oprl_baselines::method::PAPER_BUDGET => {
-                format!("{} {tag}-q{b}", method.base_name())
-            }
-            _ => format!("{} {tag}", method.name),
-        };
+        _ => format!("{} {tag}", m.name),
     }
 }
 
-/// Between the `key=value` pairs of a row's settings tag (`pt [precision=bf16, segment_length=100]`).
-const TAG_SEPARATOR: &str = ", ";
-
-/// A row name of [`split_rows_by_settings`] without the settings `keys` in its tag, the tag
-/// dropped when nothing is left: `pt [precision=bf16, segment_length=100]-q5` without
-/// `segment_length` is `pt [precision=bf16]-q5`.
-fn without_settings(label: &str, keys: &[&str]) -> String {
-    let (Some(open), Some(close)) = (label.find(" ["), label.rfind(']')) else {
-        return label.to_string();
-    };
-    if close < open {
-        return label.to_string();
+/// A row's name: [`row_stem`] and, as [`oprl_baselines::MethodConfig::label`] writes it, the
+/// budget when it is not the paper's (`pt [precision=bf16]-q5`).
+fn row_name(m: &oprl_baselines::MethodConfig, extra: &[(String, String)]) -> String {
+    if extra.is_empty() {
+        return m.label();
     }
-    let kept: Vec<&str> = label[open + 2..close]
-        .split(TAG_SEPARATOR)
-        .filter(|pair| {
-            !keys
-                .iter()
-                .any(|k| pair.split_once('=').is_some_and(|(key, _)| key == *k))
-        })
-        .collect();
-    let tag = if kept.is_empty() {
-        String::new()
-    } else {
-        format!(" [{}]", kept.join(TAG_SEPARATOR))
-    };
-    format!("{}{tag}{}", &label[..open], &label[close + 1..])
+    match m.budget() {
+        Some(b) if b != oprl_baselines::method::PAPER_BUDGET => {
+            format!("{}-q{b}", row_stem(m, extra))
+        }
+        _ => row_stem(m, extra),
+    }
+}
+
+/// The cells with each method renamed to its row: where one method's cells ran at different
+/// settings (several directories reported together: `pbrl report --dir A --dir B`), each
+/// setting gets its own row, the method's name followed by the settings its cells have beyond
+/// those every cell shares, e.g. `pt-ob-vd [precision=bf16]` beside `pt-ob-vd`. When every
+/// cell shares its settings (one directory), nothing is renamed.
+fn named_rows(results: &[oprl_baselines::CellResult]) -> Vec<oprl_baselines::CellResult> {
+    let mut rows = results.to_vec();
+    for (r, extra) in rows.iter_mut().zip(extra_settings(results, &[])) {
+        if !extra.is_empty() {
+            // `label()` then reads the row's name, as an untagged row's does.
+            r.spec.method.name = row_name(&r.spec.method, &extra);
+        }
+    }
+    rows
 }
 
 /// The scale the results ran at, for table headers: its name, the settings overrides when
@@ -890,21 +901,31 @@ enum Swept {
 const JOINED_ACROSS_LENGTHS: &[&str] = &["segment_length", "eval_until_success"];
 
 impl Swept {
-    /// The row of `r` and its value of the setting; `None` for True Reward (no queries, no
-    /// segments) and for a result that records no settings.
-    fn point(self, r: &oprl_baselines::CellResult) -> Option<(String, usize)> {
+    /// The settings a row joins: its cells differ in them.
+    fn joined(self) -> &'static [&'static str] {
+        match self {
+            Swept::Budget => &[],
+            Swept::SegmentLength => JOINED_ACROSS_LENGTHS,
+        }
+    }
+
+    /// The row of `r`, whose settings beyond every cell's are `extra`
+    /// ([`extra_settings`] without [`Swept::joined`]), and its value of the setting; `None`
+    /// for True Reward (no queries, no segments) and for a result that records no settings.
+    fn point(
+        self,
+        r: &oprl_baselines::CellResult,
+        extra: &[(String, String)],
+    ) -> Option<(String, usize)> {
         let budget = r.spec.method.budget()?;
         match self {
-            Swept::Budget => Some((r.spec.method.base_name().to_string(), budget)),
+            Swept::Budget => Some((row_stem(&r.spec.method, extra), budget)),
             Swept::SegmentLength => {
                 let length = match &r.settings {
                     Some(s) => s.segment_length,
                     None => r.spec.settings().ok()?.segment_length,
                 };
-                Some((
-                    without_settings(&r.spec.method.label(), JOINED_ACROSS_LENGTHS),
-                    length,
-                ))
+                Some((row_name(&r.spec.method, extra), length))
             }
         }
     }
@@ -956,8 +977,8 @@ type RowPoints = (String, Vec<(usize, Vec<f64>)>);
 
 fn scores_by(results: &[oprl_baselines::CellResult], swept: Swept) -> BySetting {
     let mut out: BySetting = Vec::new();
-    for r in results {
-        let Some((row, value)) = swept.point(r) else {
+    for (r, extra) in results.iter().zip(extra_settings(results, swept.joined())) {
+        let Some((row, value)) = swept.point(r, &extra) else {
             continue;
         };
         let rows = slot(&mut out, r.spec.task.name());
@@ -1128,9 +1149,11 @@ pub fn results_svg(results: &[oprl_baselines::CellResult]) -> Option<String> {
     }
     // Learning curves: cells of one method and task share the evaluation schedule.
     let mut tasks: CellsByTask<'_> = Vec::new();
-    for r in results.iter().filter(|r| r.curve.len() > 1) {
-        let task = r.spec.task.name();
-        slot(slot(&mut tasks, task), r.spec.method.label()).push(r);
+    for (r, extra) in results.iter().zip(extra_settings(results, &[])) {
+        if r.curve.len() > 1 {
+            let row = row_name(&r.spec.method, &extra);
+            slot(slot(&mut tasks, r.spec.task.name()), row).push(r);
+        }
     }
     if tasks.is_empty() {
         return None;
@@ -1368,7 +1391,7 @@ mod tests {
             }
             c
         };
-        let mut results = vec![
+        let results = vec![
             // The cpu scale's own length, 25: Fig. 3's directory.
             at("pt", 0, 10.0, None, false),
             at("pt", 1, 30.0, None, false),
@@ -1380,9 +1403,8 @@ mod tests {
             at("opride", 0, 20.0, Some(100), true),
             cell("true-reward", None, 0, 90.0, &[]),
         ];
-        split_rows_by_settings(&mut results);
         assert_eq!(
-            results[3].spec.method.label(),
+            named_rows(&results)[3].spec.method.label(),
             "pt [eval_until_success=true, segment_length=100]"
         );
         let table = swept_table(&results).unwrap();
@@ -1419,20 +1441,33 @@ mod tests {
     }
 
     #[test]
-    fn a_settings_tag_loses_only_the_named_settings() {
-        let hidden = ["segment_length", "eval_until_success"];
-        assert_eq!(without_settings("pt", &hidden), "pt");
+    fn a_row_joined_across_lengths_keeps_its_other_settings_and_budget() {
+        let mut bf16 = cell("pt", Some(5), 0, 1.0, &[]);
+        bf16.spec.overrides.segment_length = Some(100);
+        bf16.spec.overrides.eval_until_success = Some(true);
+        bf16.spec.overrides.precision = Some(nn_kernels::Precision::Bf16);
+        let mut fp32 = cell("pt", Some(5), 0, 1.0, &[]);
+        fp32.spec.overrides.segment_length = Some(200);
+        let plain = cell("pt", Some(5), 0, 1.0, &[]);
+        let results = [bf16, fp32, plain];
+        let rows = |joined: &[&str]| -> Vec<String> {
+            results
+                .iter()
+                .zip(extra_settings(&results, joined))
+                .map(|(r, extra)| row_name(&r.spec.method, &extra))
+                .collect()
+        };
         assert_eq!(
-            without_settings("pt [eval_until_success=true, segment_length=100]", &hidden),
-            "pt"
+            rows(JOINED_ACROSS_LENGTHS),
+            ["pt [precision=bf16]-q5", "pt-q5", "pt-q5"]
         );
         assert_eq!(
-            without_settings("pt [precision=bf16, segment_length=100]-q5", &hidden),
-            "pt [precision=bf16]-q5"
-        );
-        assert_eq!(
-            without_settings("pt [iql_hidden=[64,64], segment_length=100]", &hidden),
-            "pt [iql_hidden=[64,64]]"
+            rows(&[]),
+            [
+                "pt [eval_until_success=true, precision=bf16, segment_length=100]-q5",
+                "pt [segment_length=200]-q5",
+                "pt-q5"
+            ]
         );
     }
 
@@ -1459,8 +1494,7 @@ mod tests {
         fp32.spec.overrides.segment_length = Some(100);
         let mut only_bf16 = cell("pt", None, 0, 70.0, &[]);
         only_bf16.spec.overrides = bf16.spec.overrides.clone();
-        let mut results = vec![bf16, fp32, only_bf16];
-        split_rows_by_settings(&mut results);
+        let results = named_rows(&[bf16, fp32, only_bf16]);
         let names: Vec<String> = results.iter().map(|r| r.spec.method.label()).collect();
         assert_eq!(
             names,
@@ -1477,8 +1511,7 @@ mod tests {
             "{t}"
         );
         // One directory's cells share their settings: nothing is renamed.
-        let mut same = vec![cell("pt", None, 0, 1.0, &[]), cell("pt", None, 1, 2.0, &[])];
-        split_rows_by_settings(&mut same);
+        let same = named_rows(&[cell("pt", None, 0, 1.0, &[]), cell("pt", None, 1, 2.0, &[])]);
         assert!(same.iter().all(|r| r.spec.method.label() == "pt"));
     }
 
