@@ -55,6 +55,6 @@ pub use labels::{LabelFormat, LabelSource, RecordedLabels, PT_SEGMENT_LENGTH};
 pub use method::{MethodConfig, QuerySpec, RewardSpec};
 pub use provenance::Provenance;
 pub use scale::{RelabelMode, Scale, ScaleSettings, SettingsOverride};
-pub use stats::{iqm, iqm_with_ci, paper_score, paper_source, spearman};
+pub use stats::{iqm, iqm_with_ci, paper_score, paper_source, spearman, stratified_bootstrap};
 pub use sweep::{cell_dir, load_cell, run_sweep, summarize, Progress, ScoreSummary, SweepSpec};
 pub use task::{Task, TaskEnv, METAWORLD_TASKS, TABLE_1_TASKS, TABLE_3_TASKS};

@@ -50,8 +50,22 @@ pub fn iqm_with_ci(
     level: f64,
     seed: u64,
 ) -> (f64, f64, f64) {
+    stratified_bootstrap(groups, iqm, resamples, level, seed)
+}
+
+/// `statistic` of all runs of `groups` (one group per task: that task's seeds) and its
+/// `level` confidence interval from `resamples` stratified bootstrap resamples (seeds
+/// resampled with replacement within each task, the tasks kept), seeded: the interval of
+/// [`iqm_with_ci`] for any statistic (the mean of paired differences, say).
+pub fn stratified_bootstrap(
+    groups: &[Vec<f64>],
+    statistic: impl Fn(&[f64]) -> f64,
+    resamples: usize,
+    level: f64,
+    seed: u64,
+) -> (f64, f64, f64) {
     let all: Vec<f64> = groups.iter().flatten().copied().collect();
-    let point = iqm(&all);
+    let point = statistic(&all);
     if all.is_empty() || resamples == 0 {
         return (point, point, point);
     }
@@ -65,7 +79,7 @@ pub fn iqm_with_ci(
                 sample.push(g[rng.random_range(0..g.len())]);
             }
         }
-        stats.push(iqm(&sample));
+        stats.push(statistic(&sample));
     }
     stats.sort_by(f64::total_cmp);
     let q = |p: f64| stats[((p * (stats.len() - 1) as f64).round() as usize).min(stats.len() - 1)];

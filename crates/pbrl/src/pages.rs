@@ -13,7 +13,7 @@
 //! A marker may also name `--svg FILE`: the block's plot (`pbrl report --svg`), which the
 //! page shows with an image link of its own outside the block, and `--methods A,B` /
 //! `--tasks X,Y` / `--only-seeds 0,1`: only those cells of its directories (a figure sharing
-//! another's cells).
+//! another's cells), and `--contrast A:B,C:D`: the paired differences of those methods.
 //!
 //! `pbrl report --update PAGE` rewrites every block (and plot) from the cells it names
 //! (paths relative to the current directory, the workspace root for the book), and the
@@ -40,6 +40,8 @@ pub struct ReportBlock {
     pub svg: Option<PathBuf>,
     /// The `--methods` and `--tasks` arguments: which of the directories' cells it reports.
     pub select: report::Selection,
+    /// The `--contrast` argument: the paired differences the block reports.
+    pub contrasts: Vec<report::Contrast>,
     /// Line index (0-based) of the start marker.
     pub start: usize,
     /// Line index of the end marker.
@@ -75,6 +77,7 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
         let mut dirs = Vec::new();
         let mut svg = None;
         let mut select = report::Selection::all();
+        let mut contrasts = Vec::new();
         let names = |list: &str| list.split(',').map(str::to_string).collect::<Vec<_>>();
         for pair in words.chunks(2) {
             match pair {
@@ -82,6 +85,15 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
                 ["--svg", f] if svg.is_none() => svg = Some(PathBuf::from(f)),
                 ["--methods", m] if select.methods.is_empty() => select.methods = names(m),
                 ["--tasks", t] if select.tasks.is_empty() => select.tasks = names(t),
+                ["--contrast", c] if contrasts.is_empty() => {
+                    contrasts = c
+                        .split(',')
+                        .map(str::parse::<report::Contrast>)
+                        .collect::<Result<_, _>>()
+                        .map_err(|e| {
+                            anyhow::anyhow!("{}:{}: `--contrast`: {e}", page.display(), i + 1)
+                        })?
+                }
                 ["--only-seeds", n] if select.seeds.is_empty() => {
                     select.seeds = n
                         .split(',')
@@ -98,8 +110,8 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
                 }
                 _ => anyhow::bail!(
                     "{}:{}: a report marker takes `--dir DIR` (repeatable) and at most one \
-                     each of `--svg FILE`, `--methods A,B`, `--tasks X,Y` and \
-                     `--only-seeds 0,1`, found `{}`",
+                     each of `--svg FILE`, `--methods A,B`, `--tasks X,Y`, \
+                     `--only-seeds 0,1` and `--contrast A:B,C:D`, found `{}`",
                     page.display(),
                     i + 1,
                     pair.join(" ")
@@ -126,6 +138,7 @@ pub fn report_blocks(page: &Path, text: &str) -> anyhow::Result<Vec<ReportBlock>
             dirs,
             svg,
             select,
+            contrasts,
             start: i,
             end,
         });
@@ -184,7 +197,9 @@ pub fn update_page_where(
             plots.push((root.join(svg), plot));
         }
         out.push('\n');
-        out.push_str(&report::markdown_report(&results));
+        let markdown = report::markdown_report(&results, &b.contrasts)
+            .with_context(|| format!("{}:{}: the report block", page.display(), b.start + 1))?;
+        out.push_str(&markdown);
         out.push('\n');
         next = b.end;
     }
@@ -207,7 +222,8 @@ mod tests {
     #[test]
     fn blocks_are_found_with_their_directories_and_plot() {
         let text = "# T\n<!-- pbrl report --dir a --dir b/c --svg p.svg --methods pt,oprl \
-                    --tasks push-v3 --only-seeds 0,2 -->\nold\n<!-- end pbrl report -->\ntail\n";
+                    --tasks push-v3 --only-seeds 0,2 --contrast oprl:pt,pt:true-reward -->\nold\n\
+                    <!-- end pbrl report -->\ntail\n";
         let blocks = report_blocks(page(), text).unwrap();
         assert_eq!(
             blocks,
@@ -219,6 +235,16 @@ mod tests {
                     tasks: vec!["push-v3".into()],
                     seeds: vec![0, 2],
                 },
+                contrasts: vec![
+                    report::Contrast {
+                        a: "oprl".into(),
+                        b: "pt".into()
+                    },
+                    report::Contrast {
+                        a: "pt".into(),
+                        b: "true-reward".into()
+                    }
+                ],
                 start: 1,
                 end: 3
             }]
@@ -241,7 +267,11 @@ mod tests {
         assert!(err(&format!(
             "<!-- pbrl report --dir a --svg x.svg --svg y.svg -->\n{end}"
         ))
-        .contains("`--tasks X,Y` and `--only-seeds 0,1`, found `--svg y.svg`"));
+        .contains("`--only-seeds 0,1` and `--contrast A:B,C:D`, found `--svg y.svg`"));
+        assert!(err(&format!(
+            "<!-- pbrl report --dir a --contrast opride:pt,opride -->\n{end}"
+        ))
+        .contains("page.md:1: `--contrast`: `opride`: expected a contrast `A:B`"));
         assert!(err(&format!(
             "<!-- pbrl report --dir a --only-seeds 0,x -->\n{end}"
         ))

@@ -338,25 +338,31 @@ pub fn load_reported_where(
 }
 
 /// `pbrl report`'s Markdown: the score table, the scores per seed, the IQM and reward
-/// diagnostics, the reward-quality line, the selection diagnostics and the table against the
-/// swept setting (Fig. 4's budgets, Fig. 8/9's segment lengths) where the results have them,
-/// and the provenance line, separated by blank lines. A method whose cells ran at different
-/// settings has a row per setting ([`named_rows`]).
-pub fn markdown_report(results: &[oprl_baselines::CellResult]) -> String {
+/// diagnostics, the paired differences of `contrasts` ([`contrast_table`]), the
+/// reward-quality line, the selection diagnostics and the table against the swept setting
+/// (Fig. 4's budgets, Fig. 8/9's segment lengths) where the results have them, and the
+/// provenance line, separated by blank lines. A method whose cells ran at different settings
+/// has a row per setting ([`named_rows`]). A contrast naming a method no cell has is an
+/// error.
+pub fn markdown_report(
+    results: &[oprl_baselines::CellResult],
+    contrasts: &[Contrast],
+) -> anyhow::Result<String> {
     let rows = named_rows(results);
     let mut parts = vec![score_table(&rows, &scale_label(&rows))];
     parts.extend(seeds_table(&rows));
     parts.push(aggregate_table(&rows));
+    parts.extend(contrast_table(results, contrasts)?);
     parts.extend(reward_and_score_line(&rows));
     parts.extend(selection_table(&rows));
     parts.extend(swept_table(results));
     parts.extend(provenance_line(&rows));
-    parts
+    Ok(parts
         .iter()
         .map(|p| p.trim_end())
         .collect::<Vec<_>>()
         .join("\n\n")
-        + "\n"
+        + "\n")
 }
 
 /// Methods and tasks of `results` in first-seen order.
@@ -507,7 +513,12 @@ fn seed_score(score: f64) -> String {
 /// bootstrap cannot see its spread and its interval would be too narrow (`[56.0, 56.0]` for
 /// one seed everywhere): the tables print no interval then, and say why.
 fn iqm_with_interval(groups: &[Vec<f64>]) -> String {
-    let (p, lo, hi) = oprl_baselines::iqm_with_ci(groups, 2000, 0.95, 0);
+    with_interval(groups, oprl_baselines::iqm)
+}
+
+/// [`iqm_with_interval`] for any statistic of the runs.
+fn with_interval(groups: &[Vec<f64>], statistic: impl Fn(&[f64]) -> f64) -> String {
+    let (p, lo, hi) = oprl_baselines::stratified_bootstrap(groups, statistic, 2000, 0.95, 0);
     let single = groups.iter().filter(|g| g.len() == 1).count();
     if single == 0 {
         return format!("{p:.1} [{lo:.1}, {hi:.1}]");
@@ -875,7 +886,7 @@ pub fn scale_label(results: &[oprl_baselines::CellResult]) -> String {
 }
 
 /// The entry of `key` in a first-seen-order association list, added empty if missing.
-fn slot<V: Default>(list: &mut Vec<(String, V)>, key: String) -> &mut V {
+fn slot<K: PartialEq, V: Default>(list: &mut Vec<(K, V)>, key: K) -> &mut V {
     let i = match list.iter().position(|(k, _)| *k == key) {
         Some(i) => i,
         None => {
@@ -884,6 +895,15 @@ fn slot<V: Default>(list: &mut Vec<(String, V)>, key: String) -> &mut V {
         }
     };
     &mut list[i].1
+}
+
+/// The segment length `r`'s queries compared: its recorded settings', else its scale's with its
+/// overrides; `None` when neither can be read.
+fn segment_length(r: &oprl_baselines::CellResult) -> Option<usize> {
+    match &r.settings {
+        Some(s) => Some(s.segment_length),
+        None => Some(r.spec.settings().ok()?.segment_length),
+    }
 }
 
 /// A setting the tables and plots can put on their x axis: Fig. 4's query budget
@@ -920,13 +940,7 @@ impl Swept {
         let budget = r.spec.method.budget()?;
         match self {
             Swept::Budget => Some((row_stem(&r.spec.method, extra), budget)),
-            Swept::SegmentLength => {
-                let length = match &r.settings {
-                    Some(s) => s.segment_length,
-                    None => r.spec.settings().ok()?.segment_length,
-                };
-                Some((row_name(&r.spec.method, extra), length))
-            }
+            Swept::SegmentLength => Some((row_name(&r.spec.method, extra), segment_length(r)?)),
         }
     }
 
@@ -1111,6 +1125,160 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     Some(out)
 }
 
+/// A paired comparison of two methods, `a − b`, on the cells both have (`pbrl report
+/// --contrast a:b`): the same task, seed and settings, so the same dataset, teacher and
+/// evaluation episodes, and the difference leaves out what the task and seed add to both.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Contrast {
+    /// The method whose gain it measures (`opride`).
+    pub a: String,
+    /// The method it is measured against (`pt-ob-vd`).
+    pub b: String,
+}
+
+impl std::str::FromStr for Contrast {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text.split_once(':') {
+            Some((a, b)) if !a.is_empty() && !b.is_empty() && !b.contains(':') => Ok(Contrast {
+                a: a.to_string(),
+                b: b.to_string(),
+            }),
+            _ => Err(format!(
+                "`{text}`: expected a contrast `A:B`, method A against method B \
+                 (`opride:pt-ob-vd`)"
+            )),
+        }
+    }
+}
+
+/// The table of `contrasts` (`None` when there are none): per contrast, and per value of the
+/// swept setting where the results sweep one ([`swept_table`]), the mean of the paired
+/// differences A − B over every (task, seed) both methods have, with its 95%
+/// stratified-bootstrap interval (seeds resampled within each task), and how many pairs A
+/// won, tied and lost. A method without a budget (True Reward) pairs with the other's cells
+/// at every budget and length. A contrast naming a method no cell has is an error listing
+/// the methods the cells have.
+pub fn contrast_table(
+    results: &[oprl_baselines::CellResult],
+    contrasts: &[Contrast],
+) -> anyhow::Result<Option<String>> {
+    if contrasts.is_empty() {
+        return Ok(None);
+    }
+    let mut have: Vec<&str> = Vec::new();
+    for r in results {
+        if !have.contains(&r.spec.method.base_name()) {
+            have.push(r.spec.method.base_name());
+        }
+    }
+    for c in contrasts {
+        if let Some(m) = [&c.a, &c.b]
+            .into_iter()
+            .find(|m| !have.contains(&m.as_str()))
+        {
+            anyhow::bail!(
+                "contrast `{}:{}`: no cell of method `{m}` (the cells have: {})",
+                c.a,
+                c.b,
+                have.join(", ")
+            );
+        }
+    }
+    let swept = swept_scores(results).map(|(swept, _)| swept);
+    let extras = extra_settings(results, swept.map_or(&[][..], Swept::joined));
+    // Per cell: its task, seed, settings tag, budget and segment length (none for True Reward).
+    type Key<'a> = (
+        String,
+        u64,
+        &'a [(String, String)],
+        Option<(usize, Option<usize>)>,
+    );
+    let key = |i: usize| -> Key<'_> {
+        let r = &results[i];
+        let at = r.spec.method.budget().map(|b| (b, segment_length(r)));
+        (r.spec.task.name(), r.spec.seed, &extras[i], at)
+    };
+    let column = |at: (usize, Option<usize>)| match swept {
+        Some(Swept::Budget) => Some(at.0),
+        Some(Swept::SegmentLength) => at.1,
+        None => None,
+    };
+    // (row, [(column, [(task, [differences])])]), first-seen order.
+    type Pairs = Vec<(Option<usize>, Vec<(String, Vec<f64>)>)>;
+    let mut rows: Vec<(String, Pairs)> = Vec::new();
+    for c in contrasts {
+        for i in (0..results.len()).filter(|&i| results[i].spec.method.base_name() == c.a) {
+            let (task, seed, tag, at_a) = key(i);
+            let partner = (0..results.len()).find(|&j| {
+                let (t, s, g, at_b) = key(j);
+                results[j].spec.method.base_name() == c.b
+                    && t == task
+                    && s == seed
+                    && g == tag
+                    && (at_a.is_none() || at_b.is_none() || at_a == at_b)
+            });
+            let Some(j) = partner else {
+                continue;
+            };
+            let Some(at) = at_a.or(key(j).3) else {
+                continue; // two methods without queries: nothing to sweep or pair along
+            };
+            let pairs: Vec<String> = tag.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            let row = match pairs.is_empty() {
+                true => format!("{} − {}", c.a, c.b),
+                false => format!("{} − {} [{}]", c.a, c.b, pairs.join(", ")),
+            };
+            let tasks = slot(slot(&mut rows, row), column(at));
+            slot(tasks, task).push(results[i].score - results[j].score);
+        }
+    }
+    let mut columns: Vec<Option<usize>> = rows
+        .iter()
+        .flat_map(|(_, by)| by.iter().map(|(v, _)| *v))
+        .collect();
+    columns.sort_unstable();
+    columns.dedup();
+    let mut out = String::from(
+        "Paired differences A − B, on the cells both methods have (same task, seed and \
+         settings): mean [95% stratified-bootstrap CI] over the pairs, then the pairs A won / \
+         tied / lost\n\n| contrast |",
+    );
+    for v in &columns {
+        match (swept, v) {
+            (Some(swept), Some(v)) => {
+                let _ = write!(out, " {} |", swept.column(*v));
+            }
+            _ => out.push_str(" A − B |"),
+        }
+    }
+    let _ = write!(out, "\n|---|{}\n", "---|".repeat(columns.len()));
+    if rows.is_empty() {
+        out.push_str("| (no cells pair up) |");
+        out.push_str(&" – |".repeat(columns.len().max(1)));
+        out.push('\n');
+    }
+    for (row, by) in &rows {
+        let _ = write!(out, "| {row} |");
+        for v in &columns {
+            let Some((_, tasks)) = by.iter().find(|(c, _)| c == v) else {
+                out.push_str(" – |");
+                continue;
+            };
+            let groups: Vec<Vec<f64>> = tasks.iter().map(|(_, d)| d.clone()).collect();
+            let all: Vec<f64> = groups.iter().flatten().copied().collect();
+            let won = all.iter().filter(|d| **d > 0.0).count();
+            let tied = all.iter().filter(|d| **d == 0.0).count();
+            let lost = all.len() - won - tied;
+            let mean = with_interval(&groups, |d| mean_std_se(d).0);
+            let _ = write!(out, " {mean} ({won} / {tied} / {lost}) |");
+        }
+        out.push('\n');
+    }
+    Ok(Some(out))
+}
+
 /// Cells grouped by task, then method, in first-seen order.
 type CellsByTask<'a> = Vec<(String, Vec<(String, Vec<&'a oprl_baselines::CellResult>)>)>;
 
@@ -1271,7 +1439,9 @@ mod tests {
         assert!(seeds_table(&later).unwrap().contains("(seeds 3, 5, in"));
         // One seed per entry: the score table already holds every number.
         assert!(seeds_table(&results[..1]).is_none());
-        assert!(markdown_report(&results).contains("Score per seed"));
+        assert!(markdown_report(&results, &[])
+            .unwrap()
+            .contains("Score per seed"));
     }
 
     #[test]
@@ -1468,6 +1638,98 @@ mod tests {
                 "pt [segment_length=200]-q5",
                 "pt-q5"
             ]
+        );
+    }
+
+    #[test]
+    fn a_contrast_pairs_cells_by_task_and_seed_and_reports_the_mean_difference() {
+        let on = |method: &str, task: &str, seed: u64, score: f64| {
+            let budget = (method != "true-reward").then_some(10);
+            let mut c = cell(method, budget, seed, score, &[]);
+            c.spec.task = Task::parse(task).unwrap();
+            c
+        };
+        let results = vec![
+            on("pt", "maze-umaze", 0, 10.0),
+            on("pt", "maze-umaze", 1, 30.0),
+            on("pt", "maze-medium", 0, 50.0),
+            on("pt", "maze-medium", 1, 50.0),
+            on("opride", "maze-umaze", 0, 20.0),
+            on("opride", "maze-umaze", 1, 30.0),
+            on("opride", "maze-medium", 0, 40.0),
+            on("opride", "maze-medium", 1, 70.0),
+            // No PT cell of seed 2: it pairs with nothing and is left out.
+            on("opride", "maze-medium", 2, 0.0),
+            on("true-reward", "maze-umaze", 0, 90.0),
+        ];
+        let contrasts: Vec<Contrast> = ["opride:pt", "pt:true-reward"]
+            .iter()
+            .map(|c| c.parse().unwrap())
+            .collect();
+        let table = contrast_table(&results, &contrasts).unwrap().unwrap();
+        assert!(table.contains("| contrast | A − B |"), "{table}");
+        // +10, 0, −10, +20: mean 5, won 2, tied 1, lost 1.
+        let row = table
+            .lines()
+            .find(|l| l.starts_with("| opride − pt |"))
+            .unwrap();
+        assert!(
+            row.contains(" 5.0 [") && row.ends_with("(2 / 1 / 1) |"),
+            "{row}"
+        );
+        // True Reward has one cell: one pair, no interval.
+        assert!(
+            table.contains("| pt − true-reward | -80.0 [no interval: 1 seed] (0 / 0 / 1) |"),
+            "{table}"
+        );
+        let err = contrast_table(&results, &["opride:oprl".parse().unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("contrast `opride:oprl`: no cell of method `oprl`")
+                && err.contains("pt, opride, true-reward"),
+            "{err}"
+        );
+        assert!(contrast_table(&results, &[]).unwrap().is_none());
+        for bad in ["opride", "opride:", ":pt", "a:b:c"] {
+            let e = bad.parse::<Contrast>().unwrap_err();
+            assert!(e.contains("expected a contrast `A:B`"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_contrast_along_the_segment_length_has_a_column_per_length() {
+        let at = |method: &str, seed: u64, score: f64, length: Option<usize>| {
+            let mut c = cell(method, Some(10), seed, score, &[]);
+            if let Some(l) = length {
+                c.spec.overrides.segment_length = Some(l);
+                c.spec.overrides.eval_until_success = Some(true);
+            }
+            c
+        };
+        let results = vec![
+            at("pt", 0, 10.0, None),
+            at("opride", 0, 40.0, None),
+            at("pt", 0, 60.0, Some(100)),
+            at("opride", 0, 50.0, Some(100)),
+            cell("true-reward", None, 0, 90.0, &[]),
+        ];
+        let contrasts = [
+            "opride:pt".parse().unwrap(),
+            "opride:true-reward".parse().unwrap(),
+        ];
+        let table = contrast_table(&results, &contrasts).unwrap().unwrap();
+        assert!(
+            table.contains("| contrast | length 25 | length 100 |")
+                && table.contains(
+                    "| opride − pt | 30.0 [no interval: 1 seed] (1 / 0 / 0) | \
+                     -10.0 [no interval: 1 seed] (0 / 0 / 1) |"
+                )
+                && table.contains(
+                    "| opride − true-reward | -50.0 [no interval: 1 seed] (0 / 0 / 1) | \
+                     -40.0 [no interval: 1 seed] (0 / 0 / 1) |"
+                ),
+            "{table}"
         );
     }
 

@@ -533,4 +533,17 @@ fn a_sweep_resumed_with_other_methods_keeps_every_finished_cell_in_its_table_and
         err.contains("--only-seeds: no cell of `7`") && err.contains("have: 0"),
         "{err}"
     );
+    // A paired difference between two methods, and a contrast naming a method no cell has.
+    let paired = pbrl(&["report", "--dir", out, "--contrast", "pt:true-reward"]);
+    let paired = String::from_utf8_lossy(&paired.stdout);
+    assert!(
+        paired.contains("Paired differences A − B") && paired.contains("| pt − true-reward | "),
+        "{paired}"
+    );
+    let typo = pbrl(&["report", "--dir", out, "--contrast", "pt:oprl"]);
+    let err = String::from_utf8_lossy(&typo.stderr);
+    assert!(
+        !typo.status.success() && err.contains("contrast `pt:oprl`: no cell of method `oprl`"),
+        "{err}"
+    );
 }

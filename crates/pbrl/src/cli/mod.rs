@@ -163,14 +163,22 @@ pub enum Command {
         /// `--seeds`): compare columns of different directories on the seeds they share.
         #[arg(long, value_delimiter = ',', value_name = "SEEDS")]
         only_seeds: Vec<u64>,
+        /// Paired differences to report (comma-separated `A:B`, method A against method B:
+        /// `opride:pt-ob-vd,pt-ob:pt`): per contrast, and per budget or segment length where
+        /// the results sweep one, the mean of A − B over every task and seed both have, with
+        /// its 95% stratified-bootstrap interval and the pairs A won, tied and lost.
+        #[arg(long, value_delimiter = ',', value_name = "A:B")]
+        contrast: Vec<crate::report::Contrast>,
         /// Rewrite the report blocks of these book pages from the cells they name instead
         /// (a block: `<!-- pbrl report --dir DIR -->` … `<!-- end pbrl report -->`, DIR
         /// relative to the current directory; a marker may name `--svg`, `--methods`,
-        /// `--tasks` and `--only-seeds` too); repeatable.
+        /// `--tasks`, `--only-seeds` and `--contrast` too); repeatable.
         #[arg(
             long,
             value_name = "PAGE",
-            conflicts_with_all = ["dir", "format", "svg", "methods", "tasks", "only_seeds"]
+            conflicts_with_all = [
+                "dir", "format", "svg", "methods", "tasks", "only_seeds", "contrast"
+            ]
         )]
         update: Vec<PathBuf>,
     },
@@ -291,6 +299,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
             methods,
             tasks,
             only_seeds,
+            contrast,
             update,
         } => {
             if update.is_empty() {
@@ -299,7 +308,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<()> {
                     tasks: tasks.clone(),
                     seeds: only_seeds.clone(),
                 };
-                reporting::report(dir, &select, *format, svg.as_deref())
+                reporting::report(dir, &select, contrast, *format, svg.as_deref())
             } else {
                 reporting::update_pages(update)
             }

@@ -16,11 +16,12 @@ pub enum ReportFormat {
     Latex,
 }
 
-/// Prints the tables of the cells of `dirs` that `select` keeps in `format`; with `svg`,
-/// writes the plot there too.
+/// Prints the tables of the cells of `dirs` that `select` keeps in `format`, with the paired
+/// differences of `contrasts` (Markdown); with `svg`, writes the plot there too.
 pub(super) fn report(
     dirs: &[PathBuf],
     select: &report::Selection,
+    contrasts: &[report::Contrast],
     format: ReportFormat,
     svg: Option<&Path>,
 ) -> anyhow::Result<()> {
@@ -31,12 +32,18 @@ pub(super) fn report(
         .collect::<Vec<_>>()
         .join(", ");
     if format == ReportFormat::Latex {
+        anyhow::ensure!(
+            contrasts.is_empty(),
+            "`--contrast` is a table of the Markdown report, not of `--format latex`"
+        );
         say!(
             "{}",
             report::latex_table(&results, &report::scale_label(&results))
         );
     } else {
-        say!("{}", report::markdown_report(&results).trim_end());
+        let markdown = report::markdown_report(&results, contrasts)
+            .with_context(|| format!("reporting {dir}"))?;
+        say!("{}", markdown.trim_end());
     }
     if let Some(path) = svg {
         let plot = report::results_svg(&results).ok_or_else(|| {

@@ -302,7 +302,7 @@ pub(super) fn sweep(
     // The directory's table, not this invocation's: a sweep resumed with other methods, tasks
     // or seeds (or sharing the directory with another process) keeps every finished cell in
     // it, exactly as `pbrl report --dir <out>` prints it.
-    let table = report::markdown_report(&report::load_reported(std::slice::from_ref(&out))?);
+    let table = report::markdown_report(&report::load_reported(std::slice::from_ref(&out))?, &[])?;
     // Atomically: a kill mid-write leaves the previous table, never an empty one.
     datasets::write_atomic(&out.join("table.md"), table.as_bytes())
         .with_context(|| format!("writing {}", out.join("table.md").display()))?;
