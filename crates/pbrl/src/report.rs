@@ -818,14 +818,19 @@ fn extra_settings(
         .collect()
 }
 
+/// The tag naming `extra` settings in a row's name: `[precision=bf16, segment_length=100]`.
+fn settings_tag(extra: &[(String, String)]) -> String {
+    let pairs: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    format!("[{}]", pairs.join(", "))
+}
+
 /// A row's name without its budget: the method's, followed by a tag of the `extra` settings
 /// ([`extra_settings`]), e.g. `pt-ob-vd [precision=bf16]`.
 fn row_stem(m: &oprl_baselines::MethodConfig, extra: &[(String, String)]) -> String {
     if extra.is_empty() {
         return m.base_name().to_string();
     }
-    let pairs: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
-    let tag = format!("[{}]", pairs.join(", "));
+    let tag = settings_tag(extra);
     match m.budget() {
         Some(b) if b != oprl_baselines::method::PAPER_BUDGET => {
             format!("{} {tag}", m.base_name())
@@ -1195,10 +1200,18 @@ pub fn contrast_table(
         &'a [(String, String)],
         Option<(usize, Option<usize>)>,
     );
-    let key = |i: usize| -> Key<'_> {
-        let r = &results[i];
-        let at = r.spec.method.budget().map(|b| (b, segment_length(r)));
-        (r.spec.task.name(), r.spec.seed, &extras[i], at)
+    let keys: Vec<Key<'_>> = results
+        .iter()
+        .zip(&extras)
+        .map(|(r, extra)| {
+            let at = r.spec.method.budget().map(|b| (b, segment_length(r)));
+            (r.spec.task.name(), r.spec.seed, extra.as_slice(), at)
+        })
+        .collect();
+    let of = |method: &str| -> Vec<usize> {
+        (0..results.len())
+            .filter(|&i| results[i].spec.method.base_name() == method)
+            .collect()
     };
     let column = |at: (usize, Option<usize>)| match swept {
         Some(Swept::Budget) => Some(at.0),
@@ -1209,12 +1222,12 @@ pub fn contrast_table(
     type Pairs = Vec<(Option<usize>, Vec<(String, Vec<f64>)>)>;
     let mut rows: Vec<(String, Pairs)> = Vec::new();
     for c in contrasts {
-        for i in (0..results.len()).filter(|&i| results[i].spec.method.base_name() == c.a) {
-            let (task, seed, tag, at_a) = key(i);
-            let partner = (0..results.len()).find(|&j| {
-                let (t, s, g, at_b) = key(j);
-                results[j].spec.method.base_name() == c.b
-                    && t == task
+        let partners = of(&c.b);
+        for i in of(&c.a) {
+            let (task, seed, tag, at_a) = &keys[i];
+            let partner = partners.iter().copied().find(|&j| {
+                let (t, s, g, at_b) = &keys[j];
+                t == task
                     && s == seed
                     && g == tag
                     && (at_a.is_none() || at_b.is_none() || at_a == at_b)
@@ -1222,16 +1235,15 @@ pub fn contrast_table(
             let Some(j) = partner else {
                 continue;
             };
-            let Some(at) = at_a.or(key(j).3) else {
+            let Some(at) = at_a.or(keys[j].3) else {
                 continue; // two methods without queries: nothing to sweep or pair along
             };
-            let pairs: Vec<String> = tag.iter().map(|(k, v)| format!("{k}={v}")).collect();
-            let row = match pairs.is_empty() {
+            let row = match tag.is_empty() {
                 true => format!("{} − {}", c.a, c.b),
-                false => format!("{} − {} [{}]", c.a, c.b, pairs.join(", ")),
+                false => format!("{} − {} {}", c.a, c.b, settings_tag(tag)),
             };
             let tasks = slot(slot(&mut rows, row), column(at));
-            slot(tasks, task).push(results[i].score - results[j].score);
+            slot(tasks, task.clone()).push(results[i].score - results[j].score);
         }
     }
     let mut columns: Vec<Option<usize>> = rows
