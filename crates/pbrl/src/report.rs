@@ -1223,6 +1223,7 @@ pub fn contrast_table(
     let mut rows: Vec<(String, Pairs)> = Vec::new();
     for c in contrasts {
         let partners = of(&c.b);
+        let mut paired = false;
         for i in of(&c.a) {
             let (task, seed, tag, at_a) = &keys[i];
             let partner = partners.iter().copied().find(|&j| {
@@ -1244,6 +1245,11 @@ pub fn contrast_table(
             };
             let tasks = slot(slot(&mut rows, row), column(at));
             slot(tasks, task.clone()).push(results[i].score - results[j].score);
+            paired = true;
+        }
+        if !paired {
+            // No cell of A has one of B at its task, seed and settings: a row of dashes.
+            slot(&mut rows, format!("{} − {}", c.a, c.b));
         }
     }
     let mut columns: Vec<Option<usize>> = rows
@@ -1252,6 +1258,9 @@ pub fn contrast_table(
         .collect();
     columns.sort_unstable();
     columns.dedup();
+    if columns.is_empty() {
+        columns.push(None);
+    }
     let mut out = String::from(
         "Paired differences A − B, on the cells both methods have (same task, seed and \
          settings): mean [95% stratified-bootstrap CI] over the pairs, then the pairs A won / \
@@ -1266,11 +1275,6 @@ pub fn contrast_table(
         }
     }
     let _ = write!(out, "\n|---|{}\n", "---|".repeat(columns.len()));
-    if rows.is_empty() {
-        out.push_str("| (no cells pair up) |");
-        out.push_str(&" – |".repeat(columns.len().max(1)));
-        out.push('\n');
-    }
     for (row, by) in &rows {
         let _ = write!(out, "| {row} |");
         for v in &columns {
@@ -1703,6 +1707,18 @@ mod tests {
             "{err}"
         );
         assert!(contrast_table(&results, &[]).unwrap().is_none());
+        // Methods with no (task, seed) in common: a row of dashes, the table still whole.
+        let apart = [
+            on("pt", "maze-umaze", 5, 1.0),
+            on("opride", "maze-medium", 5, 2.0),
+        ];
+        let table = contrast_table(&apart, &["opride:pt".parse().unwrap()])
+            .unwrap()
+            .unwrap();
+        assert!(
+            table.ends_with("| contrast | A − B |\n|---|---|\n| opride − pt | – |\n"),
+            "{table}"
+        );
         for bad in ["opride", "opride:", ":pt", "a:b:c"] {
             let e = bad.parse::<Contrast>().unwrap_err();
             assert!(e.contains("expected a contrast `A:B`"), "{e}");
