@@ -342,7 +342,7 @@ pub fn load_reported_where(
 /// reward-quality line, the selection diagnostics and the table against the swept setting
 /// (Fig. 4's budgets, Fig. 8/9's segment lengths) where the results have them, and the
 /// provenance line, separated by blank lines. A method whose cells ran at different settings
-/// has a row per setting ([`named_rows`]). A contrast naming a method no cell has is an
+/// has a row per setting, named by what differs. A contrast naming a method no cell has is an
 /// error.
 pub fn markdown_report(
     results: &[oprl_baselines::CellResult],
