@@ -349,13 +349,19 @@ pub fn markdown_report(
     contrasts: &[Contrast],
 ) -> anyhow::Result<String> {
     let rows = named_rows(results);
+    // The swept setting and the scores along it, grouped once for both tables that use it.
+    let sweep = swept_scores(results);
     let mut parts = vec![score_table(&rows, &scale_label(&rows))];
     parts.extend(seeds_table(&rows));
     parts.push(aggregate_table(&rows));
-    parts.extend(contrast_table(results, contrasts)?);
+    parts.extend(contrast_table_along(
+        results,
+        contrasts,
+        sweep.as_ref().map(|(swept, _)| *swept),
+    )?);
     parts.extend(reward_and_score_line(&rows));
     parts.extend(selection_table(&rows));
-    parts.extend(swept_table(results));
+    parts.extend(sweep.map(|(swept, by)| swept_table_of(swept, &by)));
     parts.extend(provenance_line(&rows));
     Ok(parts
         .iter()
@@ -1032,7 +1038,11 @@ fn swept_scores(results: &[oprl_baselines::CellResult]) -> Option<(Swept, BySett
 /// the same against the segment length (Fig. 8/9) when they sweep that instead; `None` when
 /// they sweep neither.
 pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
-    let (swept, by) = swept_scores(results)?;
+    swept_scores(results).map(|(swept, by)| swept_table_of(swept, &by))
+}
+
+/// [`swept_table`] of scores already grouped along the `swept` setting.
+fn swept_table_of(swept: Swept, by: &BySetting) -> String {
     let counts = by
         .iter()
         .flat_map(|(_, m)| m.iter().flat_map(|(_, b)| b.iter().map(|(_, v)| v.len())));
@@ -1068,7 +1078,7 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
         }
         let _ = write!(out, "\n|---|{}\n", "---|".repeat(values.len()));
     };
-    for (task, rows) in &by {
+    for (task, rows) in by {
         let values = values_of(&rows.iter().collect::<Vec<_>>());
         let _ = write!(out, "\n{task}\n\n");
         header(&mut out, &values);
@@ -1093,7 +1103,7 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
     // Over the tasks: per row and value, the IQM of every cell (all tasks and seeds) with
     // its 95% stratified-bootstrap interval, as the aggregate table gives it per row.
     let mut names: Vec<&str> = Vec::new();
-    for (_, rows) in &by {
+    for (_, rows) in by {
         for (name, _) in rows {
             if !names.contains(&name.as_str()) {
                 names.push(name);
@@ -1127,7 +1137,7 @@ pub fn swept_table(results: &[oprl_baselines::CellResult]) -> Option<String> {
         }
         out.push('\n');
     }
-    Some(out)
+    out
 }
 
 /// A paired comparison of two methods, `a − b`, on the cells both have (`pbrl report
@@ -1169,6 +1179,19 @@ pub fn contrast_table(
     results: &[oprl_baselines::CellResult],
     contrasts: &[Contrast],
 ) -> anyhow::Result<Option<String>> {
+    let swept = match contrasts.is_empty() {
+        true => None,
+        false => swept_scores(results).map(|(swept, _)| swept),
+    };
+    contrast_table_along(results, contrasts, swept)
+}
+
+/// [`contrast_table`] with a column per value of `swept`, the setting the results sweep.
+fn contrast_table_along(
+    results: &[oprl_baselines::CellResult],
+    contrasts: &[Contrast],
+    swept: Option<Swept>,
+) -> anyhow::Result<Option<String>> {
     if contrasts.is_empty() {
         return Ok(None);
     }
@@ -1191,7 +1214,6 @@ pub fn contrast_table(
             );
         }
     }
-    let swept = swept_scores(results).map(|(swept, _)| swept);
     let extras = extra_settings(results, swept.map_or(&[][..], Swept::joined));
     // Per cell: its task, seed, settings tag, budget and segment length (none for True Reward).
     type Key<'a> = (
