@@ -6,6 +6,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use oprl_baselines::workers::OnFailure;
 use oprl_baselines::{
     load_cell, run_cell, run_sweep, summarize, CellSpec, MethodConfig, RewardSpec, Scale,
     SweepSpec, Task,
@@ -86,7 +87,7 @@ fn sweep() -> SweepSpec {
 #[ignore = "child process of a_killed_sweep_resumes_without_recomputing_finished_cells"]
 fn sweep_child() {
     let dir = std::env::var("PBRL_SWEEP_DIR").unwrap();
-    run_sweep(&sweep(), Path::new(&dir), 1, &|_| {}).unwrap();
+    run_sweep(&sweep(), Path::new(&dir), 1, OnFailure::Stop, &|_| {}).unwrap();
 }
 
 #[test]
@@ -123,7 +124,7 @@ fn a_killed_sweep_resumes_without_recomputing_finished_cells() {
         .collect();
     assert!(!before.is_empty());
     let computed = std::sync::atomic::AtomicUsize::new(0);
-    let resumed = run_sweep(&spec, dir.path(), 2, &|p| {
+    let resumed = run_sweep(&spec, dir.path(), 2, OnFailure::Stop, &|p| {
         computed.store(p.computed, std::sync::atomic::Ordering::SeqCst);
     })
     .unwrap();
@@ -136,7 +137,7 @@ fn a_killed_sweep_resumes_without_recomputing_finished_cells() {
     assert!(computed.load(std::sync::atomic::Ordering::SeqCst) <= cells.len() - before.len());
     // And the scores equal those of an uninterrupted sweep.
     let fresh_dir = tempfile::tempdir().unwrap();
-    let fresh = run_sweep(&spec, fresh_dir.path(), 2, &|_| {}).unwrap();
+    let fresh = run_sweep(&spec, fresh_dir.path(), 2, OnFailure::Stop, &|_| {}).unwrap();
     let scores = |rs: &[oprl_baselines::CellResult]| {
         summarize(rs)
             .into_iter()
@@ -144,4 +145,53 @@ fn a_killed_sweep_resumes_without_recomputing_finished_cells() {
             .collect::<Vec<_>>()
     };
     assert_eq!(scores(&resumed), scores(&fresh));
+}
+
+#[test]
+fn a_failed_cell_stops_the_sweep_or_with_keep_going_the_others_still_run() {
+    // An AntMaze cell without `data_dir` fails at once; the maze cell after it is sound.
+    let spec = SweepSpec {
+        methods: vec![MethodConfig::resolve("pt").unwrap()],
+        tasks: vec![
+            Task::parse("antmaze-umaze-v2").unwrap(),
+            Task::parse("maze-umaze").unwrap(),
+        ],
+        seeds: vec![0],
+        scale: Scale::Tiny,
+        overrides: Default::default(),
+    };
+    let cells = spec.cells();
+    let (broken, sound) = (&cells[0], &cells[1]);
+    let dir = tempfile::tempdir().unwrap();
+    let err = run_sweep(&spec, dir.path(), 1, OnFailure::Stop, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("1 of 2 cells failed (1 not started after the first failure)")
+            && err.contains(&format!("cell {}", broken.id()))
+            && err.contains("data_dir")
+            && err.contains("a re-run computes the others"),
+        "{err}"
+    );
+    assert!(load_cell(dir.path(), sound).unwrap().is_none());
+    // Keep going: the sound cell runs and is kept; the error names only the broken one.
+    let err = run_sweep(&spec, dir.path(), 1, OnFailure::KeepGoing, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.starts_with("1 of 2 cells failed: ") && err.contains(&broken.id()),
+        "{err}"
+    );
+    let kept = load_cell(dir.path(), sound)
+        .unwrap()
+        .expect("the sound cell ran");
+    assert!(load_cell(dir.path(), broken).unwrap().is_none());
+    // A re-run loads the finished cell, never recomputing it (its timing is unchanged).
+    let computed = std::sync::atomic::AtomicUsize::new(0);
+    run_sweep(&spec, dir.path(), 1, OnFailure::KeepGoing, &|p| {
+        computed.store(p.computed, std::sync::atomic::Ordering::SeqCst);
+    })
+    .unwrap_err();
+    assert_eq!(load_cell(dir.path(), sound).unwrap(), Some(kept));
+    assert_eq!(computed.into_inner(), 0);
 }

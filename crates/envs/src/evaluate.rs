@@ -77,8 +77,28 @@ pub struct EvalReport {
     pub seconds: f64,
 }
 
-/// Attempts per episode when the simulator fails in a retryable way.
+/// Attempts per episode, and per environment start, when the simulator fails in a retryable
+/// way.
 pub const MAX_TRIES: usize = 3;
+
+/// Runs `f` up to [`MAX_TRIES`] times while it fails in a retryable way ([`Error::Simulator`]
+/// with `retryable`: a server that died, hung or was too slow to start; the next call starts a
+/// fresh one), logging each retry; `what` names the work in the log.
+pub(crate) fn retry_simulator<T>(what: &str, mut f: impl FnMut() -> Result<T>) -> Result<T> {
+    let mut tries = 1;
+    loop {
+        match f() {
+            Err(Error::Simulator {
+                retryable: true,
+                message,
+            }) if tries < MAX_TRIES => {
+                tracing::warn!(tries, %message, "retrying {what} after a simulator failure");
+                tries += 1;
+            }
+            r => return r,
+        }
+    }
+}
 
 /// Runs one episode (to its end, or with `until_success` to its first success).
 pub fn run_episode(
@@ -143,7 +163,8 @@ where
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| {
-                let mut env = match make_env() {
+                // A simulator slow to start on a loaded machine times out and is retried.
+                let mut env = match retry_simulator("starting an environment", &make_env) {
                     Ok(e) => e,
                     Err(e) => {
                         let i = next.fetch_add(1, Ordering::Relaxed);
@@ -159,38 +180,16 @@ where
                         break;
                     }
                     let seed = config.seed + i as u64;
-                    let mut r = run_episode(
-                        &mut env,
-                        policy,
-                        seed,
-                        config.deterministic,
-                        config.until_success,
-                    );
-                    // A simulator that died or hung was restarted: retry the episode.
-                    let mut tries = 1;
-                    while tries < MAX_TRIES
-                        && matches!(
-                            r,
-                            Err(Error::Simulator {
-                                retryable: true,
-                                ..
-                            })
-                        )
-                    {
-                        tracing::warn!(
-                            episode = i,
-                            tries,
-                            "retrying an episode after a simulator failure"
-                        );
-                        r = run_episode(
+                    // A simulator that died or hung was restarted: retry the episode whole.
+                    let r = retry_simulator("an episode", || {
+                        run_episode(
                             &mut env,
                             policy,
                             seed,
                             config.deterministic,
                             config.until_success,
-                        );
-                        tries += 1;
-                    }
+                        )
+                    });
                     *slots[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
                 }
             });
@@ -337,6 +336,64 @@ mod tests {
         };
         let retried = evaluate(make, &expert, &cfg).unwrap();
         assert_eq!(retried.episodes, clean.episodes);
+    }
+
+    #[test]
+    fn an_environment_slow_to_start_is_started_again_and_a_broken_one_is_not() {
+        let make_ok = || PointMaze::new(MazeConfig::default());
+        let expert = WaypointController::to_goal(make_ok().unwrap().map().clone());
+        let cfg = EvalConfig {
+            episodes: 2,
+            threads: 1,
+            ..EvalConfig::default()
+        };
+        let clean = evaluate(make_ok, &expert, &cfg).unwrap();
+        // Times out twice (as a server starved of CPU does), then starts.
+        let starts = AtomicUsize::new(0);
+        let slow = || {
+            if starts.fetch_add(1, Ordering::SeqCst) < MAX_TRIES - 1 {
+                return Err(Error::Simulator {
+                    message: "the simulator did not answer op 1 within 300s; killed it".into(),
+                    retryable: true,
+                });
+            }
+            make_ok()
+        };
+        let started = evaluate(slow, &expert, &cfg).unwrap();
+        assert_eq!(started.episodes, clean.episodes);
+        assert_eq!(starts.load(Ordering::SeqCst), MAX_TRIES);
+        // One that never starts fails after MAX_TRIES with the simulator's own message.
+        let never = AtomicUsize::new(0);
+        let err = evaluate(
+            || -> Result<PointMaze> {
+                never.fetch_add(1, Ordering::SeqCst);
+                Err(Error::Simulator {
+                    message: "hung at start".into(),
+                    retryable: true,
+                })
+            },
+            &expert,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("hung at start"), "{err}");
+        assert_eq!(never.load(Ordering::SeqCst), MAX_TRIES);
+        // A failure that is not retryable (a bad task name) is not tried again.
+        let once = AtomicUsize::new(0);
+        let err = evaluate(
+            || -> Result<PointMaze> {
+                once.fetch_add(1, Ordering::SeqCst);
+                Err(Error::Simulator {
+                    message: "op 1: unknown task".into(),
+                    retryable: false,
+                })
+            },
+            &expert,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("unknown task"), "{err}");
+        assert_eq!(once.load(Ordering::SeqCst), 1);
     }
 
     #[test]

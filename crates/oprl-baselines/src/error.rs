@@ -36,6 +36,9 @@ pub enum Error {
         /// What the OS said.
         source: std::io::Error,
     },
+    /// Cells of a sweep failed (each named, with its error); the finished ones are kept.
+    #[error("{0}; the finished cells are kept, and a re-run computes the others")]
+    Cells(String),
     /// A worker thread panicked (a bug, reported rather than propagated as a panic).
     #[error("worker thread failed: {0}")]
     Worker(String),

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::method::MethodConfig;
 use crate::scale::{Scale, SettingsOverride};
 use crate::task::Task;
-use crate::workers::parallel_map;
+use crate::workers::{collect_outcomes, parallel_outcomes, OnFailure};
 
 /// Methods × tasks × seeds at one scale.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -107,6 +107,10 @@ pub fn load_cell(dir: &Path, spec: &CellSpec) -> Result<Option<CellResult>> {
 /// Runs every unfinished cell of `spec` under `dir` on `workers` threads (0: one per core)
 /// and returns all results in cell order.
 ///
+/// A failed cell leaves no result (a re-run computes it again). Under [`OnFailure::Stop`]
+/// no new cell starts after it; under [`OnFailure::KeepGoing`] every other cell still runs.
+/// Either way the error names every failed cell.
+///
 /// Other writers may share `dir` (another local sweep, on this machine or another one over a
 /// shared filesystem, or the tasks of a job array): a cell is computed by whoever takes its
 /// lock first. Cells another process holds are skipped in a first pass and waited for in a
@@ -115,6 +119,7 @@ pub fn run_sweep(
     spec: &SweepSpec,
     dir: &Path,
     workers: usize,
+    on_failure: OnFailure,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Vec<CellResult>> {
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
@@ -156,19 +161,32 @@ pub fn run_sweep(
         });
         Some(r)
     };
-    let first = parallel_map(total, workers, |i| match &before[i] {
+    let mut outcomes = parallel_outcomes(total, workers, on_failure, |i| match &before[i] {
         Some(r) => Ok(Some(r.clone())),
         None => Ok(settle(crate::cells::try_compute_cell(dir, &cells[i])?)),
     })?;
-    let waiting: Vec<usize> = (0..total).filter(|&i| first[i].is_none()).collect();
-    let second = parallel_map(waiting.len(), workers, |k| {
-        let outcome = crate::cells::wait_for_cell(dir, &cells[waiting[k]])?;
-        settle(outcome).ok_or_else(|| Error::Worker("a waited-for cell stayed busy".into()))
-    })?;
-    let mut results = first;
-    for (i, r) in waiting.into_iter().zip(second) {
-        results[i] = Some(r);
+    let failed = outcomes.iter().any(|o| matches!(o, Some(Err(_))));
+    // Cells another process held: waited for, unless the sweep stops at its first failure.
+    let waiting: Vec<usize> = (0..total)
+        .filter(|&i| matches!(outcomes[i], Some(Ok(None))))
+        .collect();
+    if !(failed && on_failure == OnFailure::Stop) {
+        let second = parallel_outcomes(waiting.len(), workers, on_failure, |k| {
+            let outcome = crate::cells::wait_for_cell(dir, &cells[waiting[k]])?;
+            settle(outcome)
+                .map(Some)
+                .ok_or_else(|| Error::Worker("a waited-for cell stayed busy".into()))
+        })?;
+        for (&i, o) in waiting.iter().zip(second) {
+            outcomes[i] = o;
+        }
+    } else {
+        for &i in &waiting {
+            outcomes[i] = None;
+        }
     }
+    let results = collect_outcomes(outcomes)
+        .map_err(|f| Error::Cells(f.describe("cells", |i| format!("cell {}", cells[i].id()))))?;
     results
         .into_iter()
         .map(|r| r.ok_or_else(|| Error::Worker("a cell finished without a result".into())))

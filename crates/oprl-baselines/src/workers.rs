@@ -44,15 +44,32 @@ pub fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> crat
     Ok(pool.install(f))
 }
 
+/// What a pool of workers does once an item has failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OnFailure {
+    /// No new item starts (the running ones finish): a broken setup shows at once.
+    #[default]
+    Stop,
+    /// Every item still runs; the failures are reported together at the end (for a long
+    /// unattended sweep, where one broken cell should not idle the machine).
+    KeepGoing,
+}
+
 /// Runs `f(i)` for `i in 0..n` on up to `threads` worker threads (0: one per core) and
-/// returns the results in index order.
+/// returns each item's outcome in index order: `None` for an item that never started because
+/// an earlier one failed under [`OnFailure::Stop`].
 ///
 /// With several workers each runs inside a rayon pool of its own single thread, which
 /// flushes denormals: the parallel loops inside the fused ops then stay on the worker's
 /// core, one single-threaded learner per core, instead of queueing on rayon's shared global
 /// pool from every worker at once. One worker runs on the calling setup (the global pool,
 /// both cores for large products).
-pub fn parallel_map<T, F>(n: usize, threads: usize, f: F) -> crate::Result<Vec<T>>
+pub fn parallel_outcomes<T, F>(
+    n: usize,
+    threads: usize,
+    on_failure: OnFailure,
+    f: F,
+) -> crate::Result<Vec<Option<crate::Result<T>>>>
 where
     T: Send,
     F: Fn(usize) -> crate::Result<T> + Sync,
@@ -67,10 +84,8 @@ where
     let failed = std::sync::atomic::AtomicBool::new(false);
     let slots: Vec<std::sync::Mutex<Option<crate::Result<T>>>> =
         (0..n).map(|_| std::sync::Mutex::new(None)).collect();
-    // After a failure no new item starts (the running ones finish), and every failure is
-    // reported, not only the first.
     let work = || loop {
-        if failed.load(std::sync::atomic::Ordering::SeqCst) {
+        if on_failure == OnFailure::Stop && failed.load(std::sync::atomic::Ordering::SeqCst) {
             break;
         }
         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -109,45 +124,88 @@ where
         }
         Ok::<(), crate::Error>(())
     })?;
-    let results: Vec<Option<crate::Result<T>>> = slots
+    Ok(slots
         .into_iter()
         .map(|s| s.into_inner().ok().flatten())
-        .collect();
-    if failed.into_inner() {
-        let mut errors: Vec<(usize, crate::Error)> = results
-            .into_iter()
-            .enumerate()
-            .filter_map(|(i, r)| match r {
-                Some(Err(e)) => Some((i, e)),
-                _ => None,
-            })
-            .collect();
-        let not_started = n - next.into_inner().min(n);
-        return Err(match errors.len() {
-            1 if not_started == 0 => errors.remove(0).1,
-            _ => crate::Error::Worker(format!(
-                "{} of {n} items failed{}: {}",
-                errors.len(),
-                if not_started > 0 {
-                    format!(" ({not_started} not started after the first failure)")
-                } else {
-                    String::new()
-                },
-                errors
-                    .iter()
-                    .map(|(i, e)| format!("item {i}: {e}"))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )),
-        });
+        .collect())
+}
+
+/// The items that failed in a [`parallel_outcomes`] run, and how many never started.
+#[derive(Debug)]
+pub struct Failures {
+    /// Items in all.
+    pub items: usize,
+    /// Each failed item's index and error, in index order.
+    pub errors: Vec<(usize, crate::Error)>,
+    /// Items that never started (after a failure under [`OnFailure::Stop`]).
+    pub not_started: usize,
+}
+
+impl Failures {
+    /// `k of n <what> failed (m not started after the first failure): <name(i)>: <error>; …`.
+    pub fn describe(&self, what: &str, name: impl Fn(usize) -> String) -> String {
+        format!(
+            "{} of {} {what} failed{}: {}",
+            self.errors.len(),
+            self.items,
+            if self.not_started > 0 {
+                format!(
+                    " ({} not started after the first failure)",
+                    self.not_started
+                )
+            } else {
+                String::new()
+            },
+            self.errors
+                .iter()
+                .map(|(i, e)| format!("{}: {e}", name(*i)))
+                .collect::<Vec<_>>()
+                .join("; ")
+        )
     }
-    results
-        .into_iter()
-        .enumerate()
-        .map(|(i, r)| {
-            r.unwrap_or_else(|| Err(crate::Error::Worker(format!("no result for item {i}"))))
+}
+
+/// The items' results in index order, or what failed and what never started.
+pub fn collect_outcomes<T>(
+    outcomes: Vec<Option<crate::Result<T>>>,
+) -> std::result::Result<Vec<T>, Failures> {
+    let items = outcomes.len();
+    let mut results = Vec::with_capacity(items);
+    let mut errors = Vec::new();
+    let mut not_started = 0;
+    for (i, o) in outcomes.into_iter().enumerate() {
+        match o {
+            Some(Ok(r)) => results.push(r),
+            Some(Err(e)) => errors.push((i, e)),
+            None => not_started += 1,
+        }
+    }
+    if errors.is_empty() && not_started == 0 {
+        Ok(results)
+    } else {
+        Err(Failures {
+            items,
+            errors,
+            not_started,
         })
-        .collect()
+    }
+}
+
+/// [`parallel_outcomes`] under [`OnFailure::Stop`], collected: the results in index order,
+/// or an error naming every failed item by index.
+pub fn parallel_map<T, F>(n: usize, threads: usize, f: F) -> crate::Result<Vec<T>>
+where
+    T: Send,
+    F: Fn(usize) -> crate::Result<T> + Sync,
+{
+    collect_outcomes(parallel_outcomes(n, threads, OnFailure::Stop, f)?).map_err(|mut failures| {
+        // A lone failure among items that all started is returned as it is.
+        if failures.errors.len() == 1 && failures.not_started == 0 {
+            failures.errors.remove(0).1
+        } else {
+            crate::Error::Worker(failures.describe("items", |i| format!("item {i}")))
+        }
+    })
 }
 
 #[cfg(test)]
@@ -191,5 +249,32 @@ mod tests {
         .to_string();
         assert_eq!(e, "worker thread failed: only");
         assert_eq!(parallel_map(5, 2, Ok).unwrap(), vec![0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn keep_going_runs_every_item_past_failures_and_reports_them_all() {
+        for threads in [1, 2] {
+            let started = std::sync::atomic::AtomicUsize::new(0);
+            let outcomes = parallel_outcomes(10, threads, OnFailure::KeepGoing, |i| {
+                started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                if i % 4 == 1 {
+                    Err(crate::Error::Worker(format!("broke {i}")))
+                } else {
+                    Ok(i)
+                }
+            })
+            .unwrap();
+            assert_eq!(started.into_inner(), 10, "every item ran");
+            assert!(outcomes.iter().all(Option::is_some));
+            let failures = collect_outcomes(outcomes).unwrap_err();
+            assert_eq!(failures.not_started, 0);
+            let failed: Vec<usize> = failures.errors.iter().map(|(i, _)| *i).collect();
+            assert_eq!(failed, vec![1, 5, 9]);
+            assert_eq!(
+                failures.describe("cells", |i| format!("cell {i}")),
+                "3 of 10 cells failed: cell 1: worker thread failed: broke 1; \
+                 cell 5: worker thread failed: broke 5; cell 9: worker thread failed: broke 9"
+            );
+        }
     }
 }

@@ -138,7 +138,9 @@ pub fn generate_metaworld_dataset(
     std::thread::scope(|scope| {
         for _ in 0..workers {
             scope.spawn(|| {
-                let mut env = match SimEnv::metaworld(&cfg.task, cfg.seed, python) {
+                let mut env = match crate::evaluate::retry_simulator("starting a simulator", || {
+                    SimEnv::metaworld(&cfg.task, cfg.seed, python)
+                }) {
                     Ok(e) => e,
                     Err(e) => {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -153,20 +155,9 @@ pub fn generate_metaworld_dataset(
                     if i >= cfg.episodes {
                         break;
                     }
-                    let mut r = run_noisy_episode(&mut env, cfg, i);
-                    let mut tries = 1;
-                    while tries < crate::evaluate::MAX_TRIES
-                        && matches!(
-                            r,
-                            Err(Error::Simulator {
-                                retryable: true,
-                                ..
-                            })
-                        )
-                    {
-                        r = run_noisy_episode(&mut env, cfg, i);
-                        tries += 1;
-                    }
+                    let r = crate::evaluate::retry_simulator("an episode", || {
+                        run_noisy_episode(&mut env, cfg, i)
+                    });
                     *slots[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
                     let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
                     progress(d, cfg.episodes);

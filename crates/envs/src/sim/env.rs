@@ -30,6 +30,12 @@ pub struct SimEnv {
 }
 
 impl SimEnv {
+    /// How long a new server may take to import the simulator and create its environments
+    /// (seconds on an idle machine; minutes on a starved core, e.g. a low-priority sweep beside
+    /// a build). A start that takes longer is killed and fails in a retryable way: evaluation
+    /// and data generation try again.
+    pub const START_TIMEOUT: Duration = Duration::from_secs(300);
+
     /// Starts a server hosting `num_envs` copies of `task`, using `python` (see [`python`]).
     pub fn new(task: SimTask, num_envs: usize, python: &Path) -> Result<Self> {
         Self::start_server(task, num_envs, None, python)
@@ -96,7 +102,7 @@ impl SimEnv {
     ) -> Result<(Process, SimSpec)> {
         let mut p = Process::spawn(python, script)?;
         let req = task.create_request(num_envs, render);
-        let resp = p.call(1, req.to_string().as_bytes(), Duration::from_secs(120))?;
+        let resp = p.call(1, req.to_string().as_bytes(), Self::START_TIMEOUT)?;
         let spec: SimSpec = serde_json::from_slice(&resp)
             .map_err(|e| sim_err(format!("bad CREATE reply: {e}"), false))?;
         Ok((p, spec))

@@ -30,6 +30,12 @@ pub struct ExecutorArgs {
     /// `local` (this process) or `slurm` (submit a job array and return).
     #[arg(long, value_enum, default_value = "local")]
     pub executor: Executor,
+    /// After a cell fails, go on computing the others (local executor); without it no new
+    /// cell starts after the first failure. Either way the failed cells are named, the
+    /// finished ones kept, and a re-run computes only what is missing. (A Slurm array's
+    /// tasks are independent: one failing never stops the others.)
+    #[arg(long)]
+    pub keep_going: bool,
     /// The job's resources (with `--executor slurm`).
     #[command(flatten)]
     pub slurm: SlurmArgs,

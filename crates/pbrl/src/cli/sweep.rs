@@ -283,7 +283,12 @@ pub(super) fn sweep(
         out.display()
     );
     let (computed, elsewhere) = (AtomicUsize::new(0), AtomicUsize::new(0));
-    let results = oprl_baselines::run_sweep(&spec, &out, args.workers, &|p| {
+    let on_failure = if args.executor.keep_going {
+        oprl_baselines::workers::OnFailure::KeepGoing
+    } else {
+        oprl_baselines::workers::OnFailure::Stop
+    };
+    let swept = oprl_baselines::run_sweep(&spec, &out, args.workers, on_failure, &|p| {
         computed.fetch_max(p.computed, Ordering::SeqCst);
         elsewhere.fetch_max(p.elsewhere, Ordering::SeqCst);
         note!(
@@ -298,15 +303,24 @@ pub(super) fn sweep(
                 String::new()
             }
         );
-    })?;
+    });
     // The directory's table, not this invocation's: a sweep resumed with other methods, tasks
     // or seeds (or sharing the directory with another process) keeps every finished cell in
-    // it, exactly as `pbrl report --dir <out>` prints it.
-    let table = report::markdown_report(&report::load_reported(std::slice::from_ref(&out))?, &[])?;
-    // Atomically: a kill mid-write leaves the previous table, never an empty one.
-    datasets::write_atomic(&out.join("table.md"), table.as_bytes())
-        .with_context(|| format!("writing {}", out.join("table.md").display()))?;
-    say!("{}", table.trim_end());
+    // it, exactly as `pbrl report --dir <out>` prints it. Written after failed cells too, for
+    // the ones that finished; the cells' failure is the error that stands.
+    let table = report::load_reported(std::slice::from_ref(&out))
+        .and_then(|results| report::markdown_report(&results, &[]));
+    let results = match (swept, table) {
+        (swept, Ok(table)) => {
+            // Atomically: a kill mid-write leaves the previous table, never an empty one.
+            datasets::write_atomic(&out.join("table.md"), table.as_bytes())
+                .with_context(|| format!("writing {}", out.join("table.md").display()))?;
+            say!("{}", table.trim_end());
+            swept?
+        }
+        (Err(failed), Err(_)) => return Err(failed.into()),
+        (Ok(_), Err(e)) => return Err(e),
+    };
     note!(
         "done in {:.0}s: {} cells computed here, {} by another process sharing the directory, \
          {} finished before; the table of every finished cell in the directory in {}",
