@@ -362,38 +362,32 @@ mod tests {
         let started = evaluate(slow, &expert, &cfg).unwrap();
         assert_eq!(started.episodes, clean.episodes);
         assert_eq!(starts.load(Ordering::SeqCst), MAX_TRIES);
+        // Evaluates with environments that never start, each attempt failing with `message`:
+        // the error and how many starts were attempted.
+        let never_starting = |message: &str, retryable: bool| {
+            let tries = AtomicUsize::new(0);
+            let err = evaluate(
+                || -> Result<PointMaze> {
+                    tries.fetch_add(1, Ordering::SeqCst);
+                    Err(Error::Simulator {
+                        message: message.into(),
+                        retryable,
+                    })
+                },
+                &expert,
+                &cfg,
+            )
+            .unwrap_err();
+            (err, tries.into_inner())
+        };
         // One that never starts fails after MAX_TRIES with the simulator's own message.
-        let never = AtomicUsize::new(0);
-        let err = evaluate(
-            || -> Result<PointMaze> {
-                never.fetch_add(1, Ordering::SeqCst);
-                Err(Error::Simulator {
-                    message: "hung at start".into(),
-                    retryable: true,
-                })
-            },
-            &expert,
-            &cfg,
-        )
-        .unwrap_err();
+        let (err, tries) = never_starting("hung at start", true);
         assert!(err.to_string().contains("hung at start"), "{err}");
-        assert_eq!(never.load(Ordering::SeqCst), MAX_TRIES);
+        assert_eq!(tries, MAX_TRIES);
         // A failure that is not retryable (a bad task name) is not tried again.
-        let once = AtomicUsize::new(0);
-        let err = evaluate(
-            || -> Result<PointMaze> {
-                once.fetch_add(1, Ordering::SeqCst);
-                Err(Error::Simulator {
-                    message: "op 1: unknown task".into(),
-                    retryable: false,
-                })
-            },
-            &expert,
-            &cfg,
-        )
-        .unwrap_err();
+        let (err, tries) = never_starting("op 1: unknown task", false);
         assert!(err.to_string().contains("unknown task"), "{err}");
-        assert_eq!(once.load(Ordering::SeqCst), 1);
+        assert_eq!(tries, 1);
     }
 
     #[test]
