@@ -49,7 +49,7 @@ pub use denormals::{denormals_flushed, flush_denormals, FlushDenormals};
 pub use device::{ComputeDevice, DeviceNameError};
 pub use dropout::DropoutMask;
 pub use lanes::{fast_exp, fast_tanh, lane_dot, lane_max, lane_sum};
-pub use linalg::{matmul, matmul_threads, measure_sgemm_gflops, Transpose};
+pub use linalg::{fp32_gemm_kernels, matmul, matmul_threads, measure_sgemm_gflops, Transpose};
 pub use mlp::{MlpShape, MlpWorkspace, StackedMlp};
 pub use rng::SplitMix64;
 pub use rows::{ln_rows, ln_rows_backward, row_stats, softmax_in_place};

@@ -16,6 +16,35 @@ pub enum Transpose {
     Yes,
 }
 
+/// The family of micro-kernels the fp32 products ([`matmul`], and candle's CPU matmul,
+/// which calls the same `gemm` crate) run on in this process: `gemm` picks it at run time
+/// from the CPU's features, and this mirrors its rule. `"avx512f"` on x86-64 with AVX-512F
+/// (the workspace turns on gemm's `x86-v4` feature for these kernels), else `"fma"` on x86-64
+/// with FMA, `"neon"` on aarch64 with NEON, else `"scalar"`.
+///
+/// Same inputs and family give the same digits; two families sum in a different order, so
+/// a result computed on one need not match the other's to the last bit. Results record it
+/// beside the CPU's name, which does not tell the two apart under a hypervisor (a masked
+/// `AMD EPYC` is either).
+pub fn fp32_gemm_kernels() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::is_x86_feature_detected!("fma") {
+            return "fma";
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        if std::arch::is_aarch64_feature_detected!("neon") {
+            return "neon";
+        }
+    }
+    "scalar"
+}
+
 /// `C = op(A)·op(B)` (or `C += op(A)·op(B)` when `accumulate`), with `C` of shape `[m, n]`.
 ///
 /// `op(A)` is `[m, k]`: `A` is stored `[m, k]` (`Transpose::No`) or `[k, m]` (`Yes`).
@@ -127,6 +156,21 @@ pub fn measure_sgemm_gflops(n: usize, min_seconds: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fp32_kernel_family_is_one_gemm_has_and_follows_the_cpu() {
+        let family = fp32_gemm_kernels();
+        assert!(
+            ["avx512f", "fma", "neon", "scalar"].contains(&family),
+            "{family}"
+        );
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(
+            family == "avx512f",
+            std::is_x86_feature_detected!("avx512f"),
+            "AVX-512F present exactly when the family says so"
+        );
+    }
 
     fn naive(
         a: &[f32],

@@ -1,5 +1,6 @@
 //! Where a result came from: the code (crate version, the git commit it was built from and
-//! whether the sources differed from that commit) and the CPU it ran on. Recorded in every
+//! whether the sources differed from that commit) and the CPU it ran on, with the family of
+//! fp32 matrix kernels that CPU gave (the digits depend on it). Recorded in every
 //! cell's `result.json`, so a results page can say which code and machine computed it, and
 //! timings are read against the machine that produced them.
 //!
@@ -37,6 +38,12 @@ pub struct Provenance {
     /// The CPU's model name (Linux's `/proc/cpuinfo`); absent where it cannot be read.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cpu: Option<String>,
+    /// The fp32 matrix products' micro-kernel family on that CPU
+    /// ([`nn_kernels::fp32_gemm_kernels`]: `avx512f`, `fma`, …), which the model name does
+    /// not always tell (a hypervisor's `AMD EPYC` names CPUs with and without AVX-512);
+    /// absent in results written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fp32_kernels: Option<String>,
 }
 
 impl Provenance {
@@ -48,6 +55,7 @@ impl Provenance {
             commit: build.map(|(c, _)| c.clone()),
             dirty: build.is_some_and(|(_, d)| *d),
             cpu: cpu_model(),
+            fp32_kernels: Some(nn_kernels::fp32_gemm_kernels().to_string()),
         }
     }
 
@@ -64,6 +72,17 @@ impl Provenance {
                 }
             }
             None => format!("version {}", self.version),
+        }
+    }
+
+    /// The machine, as one short label: `AMD EPYC`, `AMD EPYC, avx512f kernels`, or `None`
+    /// when neither is recorded.
+    pub fn machine_label(&self) -> Option<String> {
+        match (&self.cpu, &self.fp32_kernels) {
+            (Some(cpu), Some(k)) => Some(format!("{cpu}, {k} kernels")),
+            (Some(cpu), None) => Some(cpu.clone()),
+            (None, Some(k)) => Some(format!("an unnamed CPU, {k} kernels")),
+            (None, None) => None,
         }
     }
 }
@@ -106,6 +125,34 @@ mod tests {
         assert_eq!(p.version, env!("CARGO_PKG_VERSION"));
         assert_eq!(p.commit.as_deref(), Some(commit));
         assert!(p.dirty);
+        assert_eq!(
+            p.fp32_kernels.as_deref(),
+            Some(nn_kernels::fp32_gemm_kernels())
+        );
+    }
+
+    #[test]
+    fn the_machine_label_names_the_kernels_where_recorded() {
+        let mut p = Provenance {
+            version: "0.1.0".into(),
+            commit: None,
+            dirty: false,
+            cpu: None,
+            fp32_kernels: None,
+        };
+        assert_eq!(p.machine_label(), None);
+        p.fp32_kernels = Some("fma".into());
+        assert_eq!(
+            p.machine_label().as_deref(),
+            Some("an unnamed CPU, fma kernels")
+        );
+        p.cpu = Some("AMD EPYC".into());
+        assert_eq!(p.machine_label().as_deref(), Some("AMD EPYC, fma kernels"));
+        // Results written before the field existed read as the CPU alone.
+        let old: Provenance =
+            serde_json::from_str(r#"{"version":"0.1.0","cpu":"AMD EPYC"}"#).unwrap();
+        assert_eq!(old.fp32_kernels, None);
+        assert_eq!(old.machine_label().as_deref(), Some("AMD EPYC"));
     }
 
     #[test]
@@ -115,6 +162,7 @@ mod tests {
             commit: Some("274aa98c0ffee00000000000000000000000beef".into()),
             dirty: false,
             cpu: None,
+            fp32_kernels: None,
         };
         assert_eq!(p.code_label(), "274aa98");
         p.dirty = true;

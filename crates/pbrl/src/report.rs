@@ -651,8 +651,9 @@ pub fn reward_and_score_line(results: &[oprl_baselines::CellResult]) -> Option<S
 }
 
 /// Which code and CPUs computed the cells, with a count each: `"Computed at 274aa98 (12
-/// cells), not recorded (128 cells); on AMD EPYC 7B13 (12 cells)."` ("not recorded": cells
-/// written before results carried their provenance). `None` when no cell records it.
+/// cells), not recorded (128 cells); on AMD EPYC 7B13, avx512f kernels (12 cells)."` ("not
+/// recorded": cells written before results carried their provenance; a CPU without its
+/// kernel family: cells written before that was recorded). `None` when no cell records it.
 pub fn provenance_line(results: &[oprl_baselines::CellResult]) -> Option<String> {
     /// "key (n cells)" for each distinct key, the most cells first (then by name), the
     /// unrecorded last.
@@ -686,7 +687,7 @@ pub fn provenance_line(results: &[oprl_baselines::CellResult]) -> Option<String>
         results
             .iter()
             .filter_map(|r| r.provenance.as_ref())
-            .map(|p| p.cpu.clone()),
+            .map(|p| p.machine_label()),
     );
     Some(format!("Computed at {code}; on {cpus}."))
 }
@@ -1834,6 +1835,7 @@ mod tests {
             commit: Some(commit.into()),
             dirty,
             cpu: cpu.map(str::to_string),
+            fp32_kernels: None,
         };
         let mut cells: Vec<CellResult> = (0..5).map(|s| cell("pt", None, s, 1.0, &[])).collect();
         assert_eq!(provenance_line(&cells), None, "no cell records it");
@@ -1849,6 +1851,18 @@ mod tests {
                 "Computed at 2222222 (2 cells), 1111111 (1 cell), 2222222 + uncommitted changes \
                  (1 cell), not recorded (1 cell); on Intel Xeon (2 cells), AMD EPYC (1 cell), \
                  not recorded (1 cell)."
+            )
+        );
+        // One model name, two kernel families: counted apart once the family is recorded.
+        let mut zen4 = at(c1, false, Some("AMD EPYC"));
+        zen4.fp32_kernels = Some("avx512f".into());
+        cells[4].provenance = Some(zen4);
+        assert_eq!(
+            provenance_line(&cells).as_deref(),
+            Some(
+                "Computed at 1111111 (2 cells), 2222222 (2 cells), 2222222 + uncommitted changes \
+                 (1 cell); on Intel Xeon (2 cells), AMD EPYC (1 cell), AMD EPYC, avx512f kernels \
+                 (1 cell), not recorded (1 cell)."
             )
         );
     }
