@@ -22,10 +22,11 @@ pub enum Transpose {
 /// (the workspace turns on gemm's `x86-v4` feature for these kernels), else `"fma"` on x86-64
 /// with FMA, `"neon"` on aarch64 with NEON, else `"scalar"`.
 ///
-/// Same inputs and family give the same digits; two families sum in a different order, so
-/// a result computed on one need not match the other's to the last bit. Results record it
-/// beside the CPU's name, which does not tell the two apart under a hypervisor (a masked
-/// `AMD EPYC` is either).
+/// Same inputs on the same family and cache sizes (gemm also blocks a product by the
+/// caches) give the same digits; two families sum in a different order, so a result computed
+/// on one need not match the other's to the last bit. Results record it beside the CPU's
+/// name, which does not tell the two apart under a hypervisor (a masked `AMD EPYC` is
+/// either).
 pub fn fp32_gemm_kernels() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
