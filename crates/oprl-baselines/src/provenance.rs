@@ -1,6 +1,7 @@
 //! Where a result came from: the code (crate version, the git commit it was built from and
-//! whether the sources differed from that commit) and the CPU it ran on, with the family of
-//! fp32 matrix kernels that CPU gave (the digits depend on it). Recorded in every
+//! whether the sources differed from that commit) and the CPU it ran on (its model name, its
+//! family and model numbers, and the family of fp32 matrix kernels it gave: the digits
+//! depend on the kernels and on the cache sizes they block by). Recorded in every
 //! cell's `result.json`, so a results page can say which code and machine computed it, and
 //! timings are read against the machine that produced them.
 //!
@@ -38,6 +39,13 @@ pub struct Provenance {
     /// The CPU's model name (Linux's `/proc/cpuinfo`); absent where it cannot be read.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cpu: Option<String>,
+    /// The CPU's family and model numbers (`/proc/cpuinfo`'s `cpu family` and `model`, as
+    /// `family 26 model 2`), which tell apart CPUs a hypervisor gives one model name (a Zen 4
+    /// and a Zen 5 both read `AMD EPYC`, with different cache sizes, which the fp32 kernels
+    /// block by); absent where not reported (outside x86 Linux) and in results written
+    /// before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_id: Option<String>,
     /// The fp32 matrix products' micro-kernel family on that CPU
     /// ([`nn_kernels::fp32_gemm_kernels`]: `avx512f`, `fma`, …), which the model name does
     /// not always tell (a hypervisor's `AMD EPYC` names CPUs with and without AVX-512);
@@ -50,11 +58,13 @@ impl Provenance {
     /// This build (as [`record_build`] recorded it) on this machine.
     pub fn current() -> Self {
         let build = BUILD.get();
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
         Self {
             version: env!("CARGO_PKG_VERSION").to_string(),
             commit: build.map(|(c, _)| c.clone()),
             dirty: build.is_some_and(|(_, d)| *d),
-            cpu: cpu_model(),
+            cpu: model_name(&cpuinfo),
+            cpu_id: family_and_model(&cpuinfo),
             fp32_kernels: Some(nn_kernels::fp32_gemm_kernels().to_string()),
         }
     }
@@ -75,29 +85,41 @@ impl Provenance {
         }
     }
 
-    /// The machine, as one short label: `AMD EPYC`, `AMD EPYC, avx512f kernels`, or `None`
-    /// when neither is recorded.
+    /// The machine, as one short label: `AMD EPYC`, `AMD EPYC (family 26 model 2), avx512f
+    /// kernels`, or `None` when nothing of it is recorded.
     pub fn machine_label(&self) -> Option<String> {
-        match (&self.cpu, &self.fp32_kernels) {
-            (Some(cpu), Some(k)) => Some(format!("{cpu}, {k} kernels")),
-            (Some(cpu), None) => Some(cpu.clone()),
-            (None, Some(k)) => Some(format!("an unnamed CPU, {k} kernels")),
-            (None, None) => None,
+        if self.cpu.is_none() && self.cpu_id.is_none() && self.fp32_kernels.is_none() {
+            return None;
         }
+        let mut label = self.cpu.as_deref().unwrap_or("an unnamed CPU").to_string();
+        if let Some(id) = &self.cpu_id {
+            label.push_str(&format!(" ({id})"));
+        }
+        if let Some(k) = &self.fp32_kernels {
+            label.push_str(&format!(", {k} kernels"));
+        }
+        Some(label)
     }
 }
 
-/// The first `model name` of `/proc/cpuinfo`, whitespace collapsed.
-fn cpu_model() -> Option<String> {
-    let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-    model_name(&text)
+/// The first value of `key` in `/proc/cpuinfo`'s text, whitespace collapsed.
+fn cpuinfo_field(cpuinfo: &str, key: &str) -> Option<String> {
+    cpuinfo.lines().find_map(|line| {
+        let (k, value) = line.split_once(':')?;
+        (k.trim() == key).then(|| value.split_whitespace().collect::<Vec<_>>().join(" "))
+    })
 }
 
+/// The first `model name`.
 fn model_name(cpuinfo: &str) -> Option<String> {
-    cpuinfo.lines().find_map(|line| {
-        let (key, value) = line.split_once(':')?;
-        (key.trim() == "model name").then(|| value.split_whitespace().collect::<Vec<_>>().join(" "))
-    })
+    cpuinfo_field(cpuinfo, "model name")
+}
+
+/// `family F model M` from the first `cpu family` and `model` (x86 reports both).
+fn family_and_model(cpuinfo: &str) -> Option<String> {
+    let family = cpuinfo_field(cpuinfo, "cpu family")?;
+    let model = cpuinfo_field(cpuinfo, "model")?;
+    Some(format!("family {family} model {model}"))
 }
 
 #[cfg(test)]
@@ -113,6 +135,16 @@ mod tests {
             Some("AMD EPYC 7B13 64-Core Processor")
         );
         assert_eq!(model_name("processor : 0\n"), None);
+    }
+
+    #[test]
+    fn the_family_and_model_are_the_first_ones_and_need_both_fields() {
+        let text = "processor\t: 0\ncpu family\t: 26\nmodel\t\t: 2\n\
+                    model name\t: AMD EPYC\nprocessor\t: 1\ncpu family\t: 25\nmodel\t\t: 17\n";
+        assert_eq!(family_and_model(text).as_deref(), Some("family 26 model 2"));
+        // `model name` is not `model`; an ARM cpuinfo has neither field.
+        assert_eq!(family_and_model("cpu family : 6\nmodel name : X\n"), None);
+        assert_eq!(family_and_model("processor : 0\nCPU part : 0xd0c\n"), None);
     }
 
     #[test]
@@ -138,6 +170,7 @@ mod tests {
             commit: None,
             dirty: false,
             cpu: None,
+            cpu_id: None,
             fp32_kernels: None,
         };
         assert_eq!(p.machine_label(), None);
@@ -148,10 +181,20 @@ mod tests {
         );
         p.cpu = Some("AMD EPYC".into());
         assert_eq!(p.machine_label().as_deref(), Some("AMD EPYC, fma kernels"));
+        p.cpu_id = Some("family 26 model 2".into());
+        assert_eq!(
+            p.machine_label().as_deref(),
+            Some("AMD EPYC (family 26 model 2), fma kernels")
+        );
+        p.fp32_kernels = None;
+        assert_eq!(
+            p.machine_label().as_deref(),
+            Some("AMD EPYC (family 26 model 2)")
+        );
         // Results written before the field existed read as the CPU alone.
         let old: Provenance =
             serde_json::from_str(r#"{"version":"0.1.0","cpu":"AMD EPYC"}"#).unwrap();
-        assert_eq!(old.fp32_kernels, None);
+        assert_eq!((&old.cpu_id, &old.fp32_kernels), (&None, &None));
         assert_eq!(old.machine_label().as_deref(), Some("AMD EPYC"));
     }
 
@@ -162,6 +205,7 @@ mod tests {
             commit: Some("274aa98c0ffee00000000000000000000000beef".into()),
             dirty: false,
             cpu: None,
+            cpu_id: None,
             fp32_kernels: None,
         };
         assert_eq!(p.code_label(), "274aa98");

@@ -1835,6 +1835,7 @@ mod tests {
             commit: Some(commit.into()),
             dirty,
             cpu: cpu.map(str::to_string),
+            cpu_id: None,
             fp32_kernels: None,
         };
         let mut cells: Vec<CellResult> = (0..5).map(|s| cell("pt", None, s, 1.0, &[])).collect();
@@ -1856,13 +1857,25 @@ mod tests {
         // One model name, two kernel families: counted apart once the family is recorded.
         let mut zen4 = at(c1, false, Some("AMD EPYC"));
         zen4.fp32_kernels = Some("avx512f".into());
-        cells[4].provenance = Some(zen4);
+        cells[4].provenance = Some(zen4.clone());
         assert_eq!(
             provenance_line(&cells).as_deref(),
             Some(
                 "Computed at 1111111 (2 cells), 2222222 (2 cells), 2222222 + uncommitted changes \
                  (1 cell); on Intel Xeon (2 cells), AMD EPYC (1 cell), AMD EPYC, avx512f kernels \
                  (1 cell), not recorded (1 cell)."
+            )
+        );
+        // One model name and kernel family, two CPU generations: apart by family and model.
+        let mut zen5 = zen4;
+        zen5.cpu_id = Some("family 26 model 2".into());
+        cells[3].provenance = Some(zen5);
+        assert_eq!(
+            provenance_line(&cells).as_deref(),
+            Some(
+                "Computed at 1111111 (3 cells), 2222222 (2 cells); on Intel Xeon (2 cells), \
+                 AMD EPYC (1 cell), AMD EPYC (family 26 model 2), avx512f kernels (1 cell), \
+                 AMD EPYC, avx512f kernels (1 cell)."
             )
         );
     }
